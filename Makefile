@@ -1,0 +1,34 @@
+# A newcomer needs two commands: `make demo` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test lint bench clean
+
+$(STAMP): pyproject.toml constraints.txt Makefile
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
+	@# TrackEval is a test-only reference; its PyPI metadata asks for opencv-python, which would
+	@# overwrite the headless build, so it goes in without dependencies (numpy, scipy are here).
+	$(BIN)/python -m pip install -q --no-deps 'trackeval==1.3.0'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: install
+	$(BIN)/fusion-replay info recordings/indoor_test.mcap
+
+lint: install
+	$(BIN)/ruff check replay fusion metrics tests benchmarks examples
+	$(BIN)/mypy
+
+test: install lint
+	$(BIN)/python -m pytest -q
+
+bench: install
+	$(BIN)/python benchmarks/decode.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,1 @@
+"""fusion-replay's fusion modules: filters, projections, networks, evidence fusion, trackers."""

@@ -1,0 +1,1 @@
+"""fusion-replay's metrics: scoring products against ground truth, formats, tables, reports."""

@@ -1,0 +1,104 @@
+"""The ``fusion-replay`` command line: a thin shell over library functions.
+
+Sub-commands are imported only when invoked, so ``fusion-replay info`` never pays for torch,
+rerun, scikit-learn or polars. Every error the tool raises on purpose is printed as one line and
+exits with status 2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Any
+
+import click
+
+from replay.errors import FusionReplayError
+
+__all__ = ["main"]
+
+# name -> (module, attribute, one-line help). Modules are imported on first use.
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "info": ("replay.commands", "info", "Summarise recordings: format, duration, topics."),
+    "view": ("replay.commands", "view", "Log a raw recording to Rerun."),
+    "run": ("replay.commands", "run", "Run a pipeline (TOML) over its recordings."),
+    "simulate": ("replay.simulate.cli", "simulate", "Generate recordings with the simulators."),
+    "train": ("fusion.cli", "train", "Train a fusion network from recordings with ground truth."),
+    "demo": ("fusion.demo", "demo", "The indoor fusion demo: four strategies, RMSE table."),
+    "metrics": ("metrics.cli", "metrics", "Score predictions against ground truth."),
+    "compare": ("metrics.experiment", "compare", "Run strategies side by side over recordings."),
+    "report": ("metrics.report", "report", "Build tables and figures from saved results."),
+}
+
+
+class LazyGroup(click.Group):
+    """A click group whose sub-commands live in modules imported on demand."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        spec = COMMANDS.get(cmd_name)
+        if spec is None:
+            return None
+        module_name, attr, _help = spec
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name is not None and module_name.startswith(err.name):
+                return _missing(cmd_name, _help)
+            raise
+        command = getattr(module, attr, None)
+        return command if isinstance(command, click.Command) else _missing(cmd_name, _help)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        rows = [(name, spec[2]) for name, spec in sorted(COMMANDS.items())]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+def _missing(name: str, help_text: str) -> click.Command:
+    @click.command(name=name, help=help_text)
+    def not_available() -> None:
+        raise click.UsageError(f"'{name}' is not available in this build")
+
+    return not_available
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
+@click.version_option(package_name="fusion-replay")
+@click.pass_context
+def cli(ctx: click.Context, debug: bool) -> None:
+    """Replay recorded field runs through multi-sensor fusion strategies."""
+    ctx.ensure_object(dict)
+    ctx.obj["debug"] = debug
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit status."""
+    args = sys.argv[1:] if argv is None else argv
+    debug = "--debug" in args
+    try:
+        result: Any = cli.main(args=args, prog_name="fusion-replay", standalone_mode=False)
+    except FusionReplayError as err:
+        if debug:
+            raise
+        click.echo(f"fusion-replay: error: {err}", err=True)
+        return 2
+    except click.exceptions.Abort:
+        click.echo("fusion-replay: aborted", err=True)
+        return 130
+    except click.ClickException as err:
+        err.show()
+        return 2
+    except KeyboardInterrupt:
+        click.echo("fusion-replay: interrupted", err=True)
+        return 130
+    except BrokenPipeError:
+        return 0
+    return result if isinstance(result, int) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,58 @@
+"""The exception root of fusion-replay and the errors of the ``replay`` package.
+
+Every error the tool raises on purpose derives from :class:`FusionReplayError`; each package has
+its own subclass (``ReplayError`` here, ``fusion.errors.FusionError``,
+``metrics.errors.MetricsError``). The CLI prints ``str(err)`` as one line and exits with status 2.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ConfigError",
+    "FusionReplayError",
+    "RecordingError",
+    "ReplayError",
+    "TopicNotFoundError",
+    "TransformError",
+]
+
+
+class FusionReplayError(Exception):
+    """Root of every error fusion-replay raises on purpose."""
+
+
+class ReplayError(FusionReplayError):
+    """An error of the replay package (readers, time, pipeline, CLI)."""
+
+
+class RecordingError(ReplayError):
+    """A recording cannot be opened or read: names the file and, where known, the byte offset."""
+
+    def __init__(self, path: object, reason: str, *, offset: int | None = None) -> None:
+        self.path = str(path)
+        self.reason = reason
+        self.offset = offset
+        where = f" at byte {offset}" if offset is not None else ""
+        super().__init__(f"{self.path}{where}: {reason}")
+
+
+class TopicNotFoundError(RecordingError):
+    """A topic was asked for that the recording does not hold."""
+
+    def __init__(self, path: object, topic: str, available: list[str]) -> None:
+        shown = ", ".join(sorted(available)[:12]) + (" …" if len(available) > 12 else "")
+        super().__init__(path, f"topic {topic!r} is not in the recording (topics: {shown})")
+        self.topic = topic
+
+
+class ConfigError(ReplayError):
+    """A pipeline or experiment file is invalid: names the file and the key at fault."""
+
+    def __init__(self, source: object, key: str, reason: str) -> None:
+        self.source = str(source)
+        self.key = key
+        super().__init__(f"{self.source}: {key}: {reason}")
+
+
+class TransformError(ReplayError):
+    """A transform lookup failed (unknown frame, no path, extrapolation beyond tolerance)."""
