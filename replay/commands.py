@@ -1,0 +1,235 @@
+"""The replay sub-commands of the CLI: ``info``, ``view`` and ``run``.
+
+Each is a thin shell: it parses options, calls a library function and prints its result.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import click
+
+from replay.sources import Recording, open_recording
+
+__all__ = ["info", "info_dict", "run", "view"]
+
+
+def _salvage_option(func: Any) -> Any:
+    return click.option(
+        "--salvage",
+        is_flag=True,
+        help="Read every intact message of a damaged file and report what was skipped.",
+    )(func)
+
+
+def _stamp(ns: int | None) -> str:
+    if ns is None:
+        return "-"
+    secs, frac = divmod(ns, 1_000_000_000)
+    when = datetime.fromtimestamp(secs, tz=UTC)
+    return f"{when:%Y-%m-%d %H:%M:%S}.{frac:09d} UTC ({secs}.{frac:09d})"
+
+
+def _duration(ns: int) -> str:
+    secs = ns / 1e9
+    if secs < 60:
+        return f"{secs:.3f} s"
+    minutes, rest = divmod(secs, 60)
+    hours, minutes = divmod(int(minutes), 60)
+    text = f"{hours}h {minutes}m {rest:.1f}s" if hours else f"{minutes}m {rest:.1f}s"
+    return f"{text} ({secs:.3f} s)"
+
+
+def info_dict(rec: Recording) -> dict[str, Any]:
+    """The summary ``info --json`` prints."""
+    return {
+        "paths": [str(p) for p in rec.paths],
+        "format": rec.format,
+        "start_ns": rec.start_ns,
+        "end_ns": rec.end_ns,
+        "duration_ns": rec.duration_ns,
+        "message_count": rec.message_count,
+        "topics": [
+            {
+                "name": t.name,
+                "msgtype": t.msgtype,
+                "count": t.count,
+                "encoding": t.encoding,
+                "first_ns": t.first_ns,
+                "last_ns": t.last_ns,
+                "rate_hz": t.rate_hz,
+            }
+            for t in rec.topics
+        ],
+        "salvage": [
+            {
+                "path": r.path,
+                "skipped_bytes": r.skipped_bytes,
+                "skipped_records": r.skipped_records,
+                "reason": r.reason,
+            }
+            for r in rec.salvage_reports
+        ],
+    }
+
+
+def report_salvage(rec: Recording) -> None:
+    """One line per salvaged file on stderr."""
+    for r in rec.salvage_reports:
+        if r.damaged:
+            click.echo(
+                f"salvaged {r.path}: skipped {r.skipped_bytes} bytes and {r.skipped_records} "
+                f"records ({r.reason or 'damaged'})",
+                err=True,
+            )
+        else:
+            click.echo(f"salvage {r.path}: nothing to skip, the file is intact", err=True)
+
+
+def _print_info(summary: dict[str, Any]) -> None:
+    lines = []
+    paths = summary["paths"]
+    lines.append(f"path:        {paths[0]}")
+    lines.extend(f"             {p}" for p in paths[1:])
+    lines.append(f"format:      {summary['format']}")
+    lines.append(f"duration:    {_duration(summary['duration_ns'])}")
+    lines.append(f"start:       {_stamp(summary['start_ns'])}")
+    lines.append(f"end:         {_stamp(summary['end_ns'])}")
+    lines.append(f"messages:    {summary['message_count']}")
+    topics = summary["topics"]
+    if topics:
+        width = max(len(t["name"]) for t in topics)
+        cwidth = max(len(str(t["count"])) for t in topics)
+        for i, t in enumerate(topics):
+            rate = f"{t['rate_hz']:8.2f} Hz" if t["rate_hz"] is not None else " " * 11
+            head = "topics:     " if i == 0 else "            "
+            lines.append(
+                f"{head} {t['name']:<{width}}  {t['count']:>{cwidth}} msgs {rate}  "
+                f"{t['msgtype']} [{t['encoding']}]"
+            )
+    else:
+        lines.append("topics:      none")
+    click.echo("\n".join(lines))
+
+
+@click.command()
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@_salvage_option
+def info(paths: Sequence[Path], as_json: bool, salvage: bool) -> None:
+    """Summarise recordings (opened together as one timeline): format, duration, topics."""
+    with open_recording(list(paths), salvage=salvage) as rec:
+        summary = info_dict(rec)
+        if as_json:
+            json.dump(summary, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            _print_info(summary)
+        if salvage:
+            report_salvage(rec)
+
+
+def _parse_time(text: str | None, rec: Recording) -> int | None:
+    """``--start/--end``: seconds from the recording's start, or absolute with a leading ``@``."""
+    if text is None:
+        return None
+    try:
+        if text.startswith("@"):
+            return round(float(text[1:]) * 1e9)
+        offset = round(float(text) * 1e9)
+    except ValueError:
+        raise click.BadParameter(
+            f"{text!r} is not a time (seconds from the start, or @UNIX_SECONDS)"
+        ) from None
+    return (rec.start_ns or 0) + offset
+
+
+@click.command()
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--rrd", type=click.Path(dir_okay=False, path_type=Path), help="Save to an .rrd.")
+@click.option("--spawn", is_flag=True, help="Spawn a Rerun viewer.")
+@click.option("--connect", "connect_url", default=None, help="Connect to a viewer (gRPC URL).")
+@click.option("--serve-web", is_flag=True, help="Serve a web viewer.")
+@click.option("--topic", "topics", multiple=True, help="Only these topics (repeatable).")
+@click.option("--start", default=None, help="Start: seconds from the beginning, or @UNIX_SECONDS.")
+@click.option("--end", default=None, help="End: seconds from the beginning, or @UNIX_SECONDS.")
+@_salvage_option
+def view(
+    paths: Sequence[Path],
+    rrd: Path | None,
+    spawn: bool,
+    connect_url: str | None,
+    serve_web: bool,
+    topics: Sequence[str],
+    start: str | None,
+    end: str | None,
+    salvage: bool,
+) -> None:
+    """Log a raw recording to Rerun (headless with --rrd, or a live viewer)."""
+    from replay.viewing import view_recording
+
+    if not (rrd or spawn or connect_url or serve_web):
+        raise click.UsageError("give --rrd PATH, --spawn, --connect URL or --serve-web")
+    with open_recording(list(paths), salvage=salvage) as rec:
+        summary = view_recording(
+            rec,
+            topics=list(topics) or None,
+            start_ns=_parse_time(start, rec),
+            end_ns=_parse_time(end, rec),
+            rrd_path=rrd,
+            spawn=spawn,
+            connect_url=connect_url,
+            serve_web=serve_web,
+        )
+        if salvage:
+            report_salvage(rec)
+    click.echo(summary, err=True)
+
+
+@click.command()
+@click.argument("config", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--rrd", type=click.Path(dir_okay=False, path_type=Path), help="Save to an .rrd.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write products and results to this folder.")
+@click.option("--spawn", is_flag=True, help="Spawn a Rerun viewer.")
+@click.option("--connect", "connect_url", default=None, help="Connect to a viewer (gRPC URL).")
+@click.option("--serve-web", is_flag=True, help="Serve a web viewer.")
+@click.option("--start", default=None, help="Start: seconds from the beginning, or @UNIX_SECONDS.")
+@click.option("--end", default=None, help="End: seconds from the beginning, or @UNIX_SECONDS.")
+@click.option("--step", is_flag=True, help="Pause after each frame until Enter is pressed.")
+@_salvage_option
+def run(
+    config: Path,
+    rrd: Path | None,
+    out_dir: Path | None,
+    spawn: bool,
+    connect_url: str | None,
+    serve_web: bool,
+    start: str | None,
+    end: str | None,
+    step: bool,
+    salvage: bool,
+) -> None:
+    """Run a pipeline (TOML) over its recordings."""
+    from replay.config import load_pipeline
+    from replay.runner import run_pipeline_cli
+
+    pipeline = load_pipeline(config)
+    run_pipeline_cli(
+        pipeline,
+        rrd_path=rrd,
+        out_dir=out_dir,
+        spawn=spawn,
+        connect_url=connect_url,
+        serve_web=serve_web,
+        start=start,
+        end=end,
+        step=step,
+        salvage=salvage,
+        parse_time=_parse_time,
+    )

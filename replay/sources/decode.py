@@ -1,0 +1,248 @@
+"""Decoders per channel: typed views for hot types, rosbags for the rest, JSON and protobuf.
+
+CDR and ROS1 messages decode with a rosbags typestore built from the schemas stored in the file
+(``ros2msg``, ``ros2idl``, ``ros1msg``), not with ``mcap_ros2``'s decoder (measured ~20x slower).
+Files that store no schema fall back to rosbags' built-in types for the bag's ROS distribution.
+A stored definition that does not fit the data (a test fixture with placeholder definitions, say)
+is replaced by the built-in one when that decodes the message.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any
+
+from replay.errors import RecordingError
+from replay.sources.base import Channel
+from replay.sources.ros1_backend import normalize_ros1_type
+from replay.sources.views import HOT_TYPES, Buffer, parser_for
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
+
+__all__ = ["ChannelDecoder", "DecoderFactory"]
+
+_IDL_SEP = "=" * 80 + "\n"
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelDecoder:
+    """How one channel's payloads become data and a stamp."""
+
+    topic: str
+    msgtype: str
+    decode: Callable[[Buffer], Any]
+    stamp: Callable[[Any], int | None] | None
+    """Header stamp in ns from decoded data (``None`` for none); ``None`` when the type has
+    no header."""
+    view: bool
+    """True when the zero-copy view parser is used."""
+
+
+def _header_stamp(data: Any) -> int | None:
+    stamp = data.header.stamp
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _json_stamp(data: Any) -> int | None:
+    """``header.stamp`` of a JSON message written the ROS way, else ``None``."""
+    stamp = getattr(getattr(data, "header", None), "stamp", None)
+    if stamp is None:
+        return None
+    sec = getattr(stamp, "sec", getattr(stamp, "secs", None))
+    nsec = getattr(stamp, "nanosec", getattr(stamp, "nsec", 0))
+    if not isinstance(sec, int | float) or not isinstance(nsec, int | float):
+        return None
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def _namespace(value: Any) -> Any:
+    if isinstance(value, dict):
+        return SimpleNamespace(**{str(k): _namespace(v) for k, v in value.items()})
+    if isinstance(value, list):
+        return [_namespace(v) for v in value]
+    return value
+
+
+def _distro_store(distro: str | None, ros1: bool) -> Typestore:
+    from rosbags.typesys import Stores, get_typestore
+
+    from replay.sources.typestores import VISION_MSGS_ROS2, ros1_typestore, ros2_typestore
+
+    if ros1:
+        return ros1_typestore()
+    name = f"ROS2_{(distro or '').upper()}"
+    if distro and hasattr(Stores, name) and name != "ROS2_HUMBLE":
+        from rosbags.typesys import get_types_from_msg
+
+        store = get_typestore(getattr(Stores, name))
+        types = {}
+        for typ, text in VISION_MSGS_ROS2.items():
+            if typ not in store.fielddefs:
+                types.update(get_types_from_msg(text, typ))
+        store.register(types)
+        return store
+    return ros2_typestore()
+
+
+def _types_from_schema(channel: Channel) -> dict[str, Any]:
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+    text = channel.schema.decode()
+    if channel.schema_encoding in {"ros2msg", "ros1msg"}:
+        return dict(get_types_from_msg(text, channel.msgtype))
+    if channel.schema_encoding == "ros2idl":
+        types: dict[str, Any] = {}
+        if text.startswith(_IDL_SEP + "IDL: "):
+            for part in text.split(_IDL_SEP)[1:]:
+                _hdr, idl = part.split("\n", 1)
+                types.update(get_types_from_idl(idl))
+        else:
+            types.update(get_types_from_idl(text))
+        return types
+    return {}
+
+
+class DecoderFactory:
+    """Builds (and caches) the decoder of every channel of one file."""
+
+    def __init__(self, path: str, *, distro: str | None = None) -> None:
+        self.path = path
+        self.distro = distro
+        self._store: Typestore | None = None
+        self._cache: dict[int, ChannelDecoder] = {}
+
+    def for_channel(self, channel: Channel) -> ChannelDecoder:
+        cached = self._cache.get(channel.id)
+        if cached is None:
+            cached = self._build(channel)
+            self._cache[channel.id] = cached
+        return cached
+
+    # -- building ----------------------------------------------------------------------------
+
+    def _file_store(self) -> Typestore:
+        if self._store is None:
+            from rosbags.typesys import Stores, get_typestore
+
+            self._store = get_typestore(Stores.EMPTY)
+        return self._store
+
+    def _build(self, channel: Channel) -> ChannelDecoder:
+        encoding = channel.encoding
+        if encoding in {"cdr", "ros1"}:
+            return self._build_ros(channel, ros1=encoding == "ros1")
+        if encoding == "json":
+            def decode_json(buf: Buffer) -> Any:
+                try:
+                    return _namespace(json.loads(bytes(buf)))
+                except (ValueError, UnicodeDecodeError) as err:
+                    raise RecordingError(
+                        self.path, f"topic {channel.topic}: invalid JSON message ({err})"
+                    ) from None
+
+            return ChannelDecoder(channel.topic, channel.msgtype, decode_json, _json_stamp, False)
+        if encoding == "protobuf":
+            return self._build_protobuf(channel)
+        raise RecordingError(
+            self.path, f"topic {channel.topic}: unsupported message encoding {encoding!r}"
+        )
+
+    def _build_protobuf(self, channel: Channel) -> ChannelDecoder:
+        if channel.schema_encoding != "protobuf" or not channel.schema:
+            raise RecordingError(
+                self.path, f"topic {channel.topic}: missing protobuf schema for {channel.msgtype}"
+            )
+        from mcap.records import Schema
+        from mcap_protobuf.decoder import DecoderFactory as PbFactory
+
+        schema = Schema(id=1, name=channel.msgtype, encoding="protobuf", data=channel.schema)
+        try:
+            decode = PbFactory().decoder_for("protobuf", schema)
+        except (ValueError, TypeError, KeyError) as err:
+            raise RecordingError(
+                self.path, f"topic {channel.topic}: invalid protobuf schema ({err})"
+            ) from None
+        if decode is None:
+            raise RecordingError(self.path, f"topic {channel.topic}: cannot decode protobuf")
+        pb_decode = decode
+
+        def decode_pb(buf: Buffer) -> Any:
+            return pb_decode(bytes(buf))
+
+        return ChannelDecoder(channel.topic, channel.msgtype, decode_pb, None, False)
+
+    def _build_ros(self, channel: Channel, *, ros1: bool) -> ChannelDecoder:
+        from rosbags.serde import SerdeError
+        from rosbags.typesys import TypesysError
+
+        msgtype = normalize_ros1_type(channel.msgtype) if ros1 else channel.msgtype
+        fallback = _distro_store(self.distro, ros1)
+        store: Typestore | None = None
+        if channel.schema:
+            try:
+                types = _types_from_schema(channel)
+            except (TypesysError, UnicodeDecodeError, ValueError) as err:
+                raise RecordingError(
+                    self.path, f"topic {channel.topic}: invalid schema for {msgtype} ({err})"
+                ) from None
+            if msgtype in types:
+                store = self._register(types)
+        if store is None:
+            if msgtype not in fallback.fielddefs:
+                raise RecordingError(
+                    self.path,
+                    f"topic {channel.topic}: missing schema for {msgtype} (the recording "
+                    "stores none and it is not a standard ROS type)",
+                )
+            store = fallback
+        fielddefs = store.fielddefs
+        first = fielddefs[msgtype][1][0] if fielddefs[msgtype][1] else None
+        has_header = first is not None and first[0] == "header"
+        stamp = _header_stamp if has_header else None
+        if msgtype in HOT_TYPES:
+            parse = parser_for(msgtype, fielddefs, ros1=ros1)
+            if parse is not None:
+                return ChannelDecoder(channel.topic, msgtype, parse, stamp, True)
+
+        primary = store.deserialize_ros1 if ros1 else store.deserialize_cdr
+        backup = fallback.deserialize_ros1 if ros1 else fallback.deserialize_cdr
+        can_fall_back = store is not fallback and msgtype in fallback.fielddefs
+        state = {"use_backup": False}
+        path, topic = self.path, channel.topic
+
+        def decode_ros(buf: Buffer) -> Any:
+            raw = bytes(buf) if isinstance(buf, memoryview) else buf
+            if not state["use_backup"]:
+                try:
+                    return primary(raw, msgtype)
+                except (SerdeError, ValueError, IndexError, UnicodeDecodeError) as err:
+                    if not can_fall_back:
+                        raise RecordingError(
+                            path, f"topic {topic}: cannot decode {msgtype} ({err})"
+                        ) from None
+                    state["use_backup"] = True
+            try:
+                return backup(raw, msgtype)
+            except (SerdeError, ValueError, IndexError, UnicodeDecodeError) as err:
+                raise RecordingError(
+                    path, f"topic {topic}: cannot decode {msgtype} ({err})"
+                ) from None
+
+        return ChannelDecoder(channel.topic, msgtype, decode_ros, stamp, False)
+
+    def _register(self, types: dict[str, Any]) -> Typestore:
+        from rosbags.typesys import Stores, TypesysError, get_typestore
+
+        store = self._file_store()
+        try:
+            store.register(types)
+        except TypesysError:
+            # Two channels of this file define a type differently: give this one its own store.
+            own = get_typestore(Stores.EMPTY)
+            own.register(types)
+            return own
+        return store

@@ -1,0 +1,282 @@
+"""``open_recording``: format detection, the merged timeline of several files, decoding."""
+
+from __future__ import annotations
+
+import heapq
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from replay.errors import RecordingError, TopicNotFoundError
+from replay.sources.base import Message, RawMessage, ReaderBackend, SalvageReport, TopicInfo
+from replay.sources.decode import ChannelDecoder, DecoderFactory
+from replay.sources.mcap_backend import MAGIC as MCAP_MAGIC
+from replay.sources.mcap_backend import McapBackend
+from replay.sources.ros1_backend import ROS1_MAGIC, Ros1Backend
+from replay.sources.ros2_backend import (
+    Ros2SqliteBackend,
+    decompress_file,
+    make_tempdir,
+    storage_files,
+)
+
+__all__ = ["Recording", "open_recording"]
+
+PathLike = str | os.PathLike[str]
+
+_FORMAT_HELP = "expected a ROS1 .bag, a ROS2 bag directory or .db3 file, or an .mcap file"
+
+
+def _open_file(
+    path: Path, *, salvage: bool, in_bag: bool, bag_info: dict[str, Any] | None = None,
+    tmp: list[Path] | None = None,
+) -> tuple[ReaderBackend, str | None]:
+    """A backend for one storage file, and the ROS distribution where known."""
+    if not path.exists():
+        raise RecordingError(path, "no such file or directory")
+    if not path.is_file():
+        raise RecordingError(path, "not a file")
+    if path.stat().st_size == 0:
+        raise RecordingError(path, f"empty file ({_FORMAT_HELP})")
+    if path.name.endswith(".zstd"):
+        if tmp is None:
+            raise RecordingError(path, "compressed storage outside a bag directory")
+        if not tmp:
+            tmp.append(make_tempdir())
+        path = decompress_file(path, tmp[0])
+    with path.open("rb") as f:
+        magic = f.read(16)
+    info = bag_info or {}
+    distro = str(info["ros_distro"]) if info.get("ros_distro") else None
+    if magic.startswith(MCAP_MAGIC):
+        backend = McapBackend(path, salvage=salvage, format_name="ros2-mcap" if in_bag else "mcap")
+        return backend, distro
+    if magic.startswith(ROS1_MAGIC):
+        return Ros1Backend(path, salvage=salvage), None
+    if magic.startswith(b"SQLite format 3\x00"):
+        message_mode = str(info.get("compression_mode", "")).lower() == "message"
+        sqlite = Ros2SqliteBackend(
+            path, salvage=salvage, message_compression=message_mode, distro=distro
+        )
+        return sqlite, sqlite.distro
+    if magic.startswith(b"#ROSBAG"):
+        raise RecordingError(path, "unsupported ROS1 bag version (only V2.0 is read)", offset=0)
+    raise RecordingError(path, f"unknown recording format ({_FORMAT_HELP})", offset=0)
+
+
+def _backends_for(
+    path: Path, *, salvage: bool, tmp: list[Path]
+) -> list[tuple[ReaderBackend, str | None]]:
+    if not path.exists():
+        raise RecordingError(path, "no such file or directory")
+    if path.is_dir() or path.name == "metadata.yaml":
+        directory = path if path.is_dir() else path.parent
+        files, info = storage_files(directory)
+        return [
+            _open_file(f, salvage=salvage, in_bag=True, bag_info=info, tmp=tmp) for f in files
+        ]
+    return [_open_file(path, salvage=salvage, in_bag=False, tmp=tmp)]
+
+
+class Recording:
+    """One or more recordings opened together as one timeline (log-time order)."""
+
+    def __init__(self, paths: Sequence[Path], *, salvage: bool = False) -> None:
+        self.paths = tuple(paths)
+        self._tmp: list[Path] = []
+        self._backends: list[ReaderBackend] = []
+        self._decoders: list[DecoderFactory] = []
+        try:
+            for path in self.paths:
+                for backend, distro in _backends_for(path, salvage=salvage, tmp=self._tmp):
+                    self._backends.append(backend)
+                    self._decoders.append(DecoderFactory(backend.path, distro=distro))
+        except BaseException:
+            self.close()
+            raise
+        self.topics = self._merge_topics()
+        self._by_name = {t.name: t for t in self.topics}
+
+    def _merge_topics(self) -> tuple[TopicInfo, ...]:
+        merged: dict[str, dict[str, Any]] = {}
+        for backend in self._backends:
+            for ch in backend.channels:
+                entry = merged.get(ch.topic)
+                if entry is None:
+                    merged[ch.topic] = {
+                        "msgtype": ch.msgtype, "count": ch.count, "encoding": ch.encoding,
+                        "first": ch.first_ns, "last": ch.last_ns, "path": backend.path,
+                    }
+                    continue
+                if entry["msgtype"] != ch.msgtype:
+                    raise RecordingError(
+                        backend.path,
+                        f"topic {ch.topic} has type {ch.msgtype} here but {entry['msgtype']} "
+                        f"in {entry['path']}",
+                    )
+                entry["count"] += ch.count
+                for key, pick, value in (("first", min, ch.first_ns), ("last", max, ch.last_ns)):
+                    if value is not None:
+                        entry[key] = value if entry[key] is None else pick(entry[key], value)
+        return tuple(
+            TopicInfo(
+                name=name, msgtype=e["msgtype"], count=e["count"], encoding=e["encoding"],
+                first_ns=e["first"], last_ns=e["last"],
+            )
+            for name, e in sorted(merged.items())
+        )
+
+    # -- summary -----------------------------------------------------------------------------
+
+    @property
+    def format(self) -> str:
+        """The storage format (``ros1``, ``ros2-sqlite3``, ``ros2-mcap``, ``mcap``; joined by
+        ``+`` when files of several formats are opened together)."""
+        names = list(dict.fromkeys(b.format for b in self._backends))
+        return "+".join(names)
+
+    @property
+    def start_ns(self) -> int | None:
+        firsts = [t.first_ns for t in self.topics if t.first_ns is not None and t.count]
+        return min(firsts) if firsts else None
+
+    @property
+    def end_ns(self) -> int | None:
+        lasts = [t.last_ns for t in self.topics if t.last_ns is not None and t.count]
+        return max(lasts) if lasts else None
+
+    @property
+    def duration_ns(self) -> int:
+        start, end = self.start_ns, self.end_ns
+        return 0 if start is None or end is None else end - start
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.count for t in self.topics)
+
+    @property
+    def salvage_reports(self) -> tuple[SalvageReport, ...]:
+        """What ``salvage=True`` skipped, per file (complete once messages were read)."""
+        return tuple(b.salvage for b in self._backends if b.salvage is not None)
+
+    def topic(self, name: str) -> TopicInfo:
+        info = self._by_name.get(name)
+        if info is None:
+            raise TopicNotFoundError(self._label, name, list(self._by_name))
+        return info
+
+    @property
+    def _label(self) -> str:
+        return ", ".join(str(p) for p in self.paths)
+
+    # -- reading -----------------------------------------------------------------------------
+
+    def _selection(self, topics: Iterable[str] | None) -> frozenset[str] | None:
+        if topics is None:
+            return None
+        wanted = frozenset([topics] if isinstance(topics, str) else topics)
+        for name in sorted(wanted):
+            self.topic(name)
+        return wanted
+
+    def raw_messages(
+        self,
+        topics: Iterable[str] | None = None,
+        start: int | None = None,
+        end: int | None = None,
+    ) -> Iterator[RawMessage]:
+        """Undecoded messages in log-time order (``start`` inclusive, ``end`` exclusive, ns)."""
+        wanted = self._selection(topics)
+        streams = []
+        for backend in self._backends:
+            ids = None if wanted is None else frozenset(
+                ch.id for ch in backend.channels if ch.topic in wanted
+            )
+            if ids is not None and not ids:
+                continue
+            streams.append(backend.raw_messages(ids, start, end))
+        if len(streams) == 1:
+            return streams[0]
+        return heapq.merge(*streams, key=lambda m: m.log_time_ns)
+
+    def messages(
+        self,
+        topics: Iterable[str] | None = None,
+        start: int | None = None,
+        end: int | None = None,
+    ) -> Iterator[Message]:
+        """Decoded messages in log-time order (``start`` inclusive, ``end`` exclusive, ns)."""
+        wanted = self._selection(topics)
+        streams = []
+        for backend, factory in zip(self._backends, self._decoders, strict=True):
+            channels = [c for c in backend.channels if wanted is None or c.topic in wanted]
+            if not channels:
+                continue
+            decoders = {c.id: factory.for_channel(c) for c in channels}
+            ids = None if wanted is None else frozenset(decoders)
+            streams.append(_decoded(backend.raw_messages(ids, start, end), decoders))
+        if len(streams) == 1:
+            return streams[0]
+        return heapq.merge(*streams, key=lambda m: m.log_time_ns)
+
+    def decoder(self, topic: str) -> ChannelDecoder:
+        """The decoder of a topic (of its first channel), e.g. to decode raw payloads."""
+        self.topic(topic)
+        for backend, factory in zip(self._backends, self._decoders, strict=True):
+            for ch in backend.channels:
+                if ch.topic == topic:
+                    return factory.for_channel(ch)
+        raise TopicNotFoundError(self._label, topic, list(self._by_name))
+
+    def close(self) -> None:
+        for backend in self._backends:
+            backend.close()
+        self._backends_closed = True
+        import shutil
+
+        for tmp in self._tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+        self._tmp.clear()
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def _decoded(
+    raws: Iterator[RawMessage], decoders: dict[int, ChannelDecoder]
+) -> Iterator[Message]:
+    for raw in raws:
+        dec = decoders[raw.channel.id]
+        data = dec.decode(raw.data)
+        stamp = dec.stamp(data) if dec.stamp is not None else None
+        yield Message(
+            topic=dec.topic,
+            msgtype=dec.msgtype,
+            log_time_ns=raw.log_time_ns,
+            stamp_ns=raw.log_time_ns if stamp is None else stamp,
+            data=data,
+        )
+
+
+def open_recording(paths: PathLike | Sequence[PathLike], *, salvage: bool = False) -> Recording:
+    """Open one recording, or several as one timeline; detects the format of each.
+
+    ``paths``: a ROS1 ``.bag``, a ROS2 bag directory (or its ``metadata.yaml``, or one ``.db3`` /
+    ``.mcap`` storage file), a bare ``.mcap`` of any profile, or a list of these. With
+    ``salvage=True`` damaged files are read as far as they are intact; see
+    :attr:`Recording.salvage_reports`.
+    """
+    items = [Path(paths)] if isinstance(paths, str | os.PathLike) else [Path(p) for p in paths]
+    if not items:
+        raise RecordingError("<none>", "no recording given")
+    return Recording(items, salvage=salvage)

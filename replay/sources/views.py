@@ -1,0 +1,492 @@
+"""Typed zero-copy views of the hot sensor message types.
+
+A view parses the fixed fields of a serialised message (CDR or ROS1) with :mod:`struct` and maps
+every numeric array onto the message bytes with :func:`numpy.frombuffer`: nothing is copied, and
+the arrays are read-only. Field names are those of the ROS message (``scan.ranges``,
+``scan.header.stamp.sec``), and every value equals what rosbags' deserialiser returns.
+
+A parser is used only when the schema stored in the recording has exactly the standard field
+layout (:func:`parser_for` checks it); any other definition of the same type name decodes through
+rosbags' generic path.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "CompressedImageView",
+    "HeaderView",
+    "ImageView",
+    "ImuView",
+    "LaserScanView",
+    "OdometryView",
+    "PointCloud2View",
+    "PointFieldView",
+    "RangeView",
+    "TFMessageView",
+    "TimeView",
+    "parser_for",
+]
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+U8 = npt.NDArray[np.uint8]
+Buffer = bytes | memoryview
+
+
+@dataclass(frozen=True, slots=True)
+class TimeView:
+    sec: int
+    nanosec: int
+
+    @property
+    def ns(self) -> int:
+        return self.sec * 1_000_000_000 + self.nanosec
+
+
+@dataclass(frozen=True, slots=True)
+class HeaderView:
+    stamp: TimeView
+    frame_id: str
+    seq: int | None = None
+    """ROS1 only (``None`` for ROS2 messages, whose Header has no ``seq``)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Vector3View:
+    x: float
+    y: float
+    z: float
+
+
+@dataclass(frozen=True, slots=True)
+class QuaternionView:
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+@dataclass(frozen=True, slots=True)
+class PoseView:
+    position: Vector3View
+    orientation: QuaternionView
+
+
+@dataclass(frozen=True, slots=True)
+class PoseWithCovarianceView:
+    pose: PoseView
+    covariance: F64
+
+
+@dataclass(frozen=True, slots=True)
+class TwistView:
+    linear: Vector3View
+    angular: Vector3View
+
+
+@dataclass(frozen=True, slots=True)
+class TwistWithCovarianceView:
+    twist: TwistView
+    covariance: F64
+
+
+@dataclass(frozen=True, slots=True)
+class TransformView:
+    translation: Vector3View
+    rotation: QuaternionView
+
+
+@dataclass(frozen=True, slots=True)
+class TransformStampedView:
+    header: HeaderView
+    child_frame_id: str
+    transform: TransformView
+
+
+@dataclass(frozen=True, slots=True)
+class LaserScanView:
+    header: HeaderView
+    angle_min: float
+    angle_max: float
+    angle_increment: float
+    time_increment: float
+    scan_time: float
+    range_min: float
+    range_max: float
+    ranges: F32
+    intensities: F32
+
+    def angles(self) -> F64:
+        """Beam angles in the scan frame, ``(N,) float64`` radians."""
+        n = self.ranges.shape[0]
+        return self.angle_min + self.angle_increment * np.arange(n, dtype=np.float64)
+
+
+@dataclass(frozen=True, slots=True)
+class RangeView:
+    header: HeaderView
+    radiation_type: int
+    field_of_view: float
+    min_range: float
+    max_range: float
+    range: float
+
+
+@dataclass(frozen=True, slots=True)
+class PointFieldView:
+    name: str
+    offset: int
+    datatype: int
+    count: int
+
+
+_POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+
+@dataclass(frozen=True, slots=True)
+class PointCloud2View:
+    header: HeaderView
+    height: int
+    width: int
+    fields: tuple[PointFieldView, ...]
+    is_bigendian: bool
+    point_step: int
+    row_step: int
+    data: U8
+    is_dense: bool
+
+    @property
+    def dtype(self) -> np.dtype[Any]:
+        """The structured dtype of one point (field offsets and ``point_step`` honoured)."""
+        order = ">" if self.is_bigendian else "<"
+        names, formats, offsets = [], [], []
+        for field in self.fields:
+            code = _POINTFIELD_DTYPES.get(field.datatype)
+            if code is None:
+                continue
+            names.append(field.name)
+            base = np.dtype(order + code)
+            formats.append(base if field.count <= 1 else (base, (field.count,)))
+            offsets.append(field.offset)
+        return np.dtype(
+            {"names": names, "formats": formats, "offsets": offsets, "itemsize": self.point_step}
+        )
+
+    @property
+    def points(self) -> npt.NDArray[np.void]:
+        """All points as a structured array ``(height * width,)`` over the message bytes."""
+        n = self.height * self.width
+        if n == 0 or self.point_step == 0:
+            return np.zeros(0, dtype=self.dtype)
+        if self.row_step == self.width * self.point_step:
+            return np.frombuffer(self.data, dtype=self.dtype, count=n)
+        rows = [
+            np.frombuffer(self.data, dtype=self.dtype, count=self.width, offset=r * self.row_step)
+            for r in range(self.height)
+        ]
+        return np.concatenate(rows)
+
+    def column(self, name: str) -> npt.NDArray[Any]:
+        """One field of every point (a strided view, no copy)."""
+        return self.points[name]
+
+    def xyz(self, *, finite_only: bool = False) -> F32:
+        """``(N, 3) float32`` coordinates (copied into a compact array)."""
+        pts = self.points
+        out = np.empty((pts.shape[0], 3), dtype=np.float32)
+        for i, axis in enumerate("xyz"):
+            out[:, i] = pts[axis]
+        if finite_only:
+            out = out[np.isfinite(out).all(axis=1)]
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class ImageView:
+    header: HeaderView
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: U8
+
+    def array(self) -> npt.NDArray[Any]:
+        """The pixels as ``(H, W)`` or ``(H, W, C)`` (a view where the layout allows)."""
+        channels, code = _IMAGE_ENCODINGS.get(self.encoding.lower(), (None, None))
+        if channels is None or code is None:
+            return self.data.reshape(self.height, self.step)
+        dtype = np.dtype((">" if self.is_bigendian else "<") + code)
+        row = np.frombuffer(self.data, dtype=np.uint8).reshape(self.height, self.step)
+        pixels = row[:, : self.width * channels * dtype.itemsize].view(dtype)
+        return pixels.reshape(self.height, self.width, channels) if channels > 1 else pixels
+
+
+_IMAGE_ENCODINGS: dict[str, tuple[int, str]] = {
+    "rgb8": (3, "u1"), "bgr8": (3, "u1"), "rgba8": (4, "u1"), "bgra8": (4, "u1"),
+    "mono8": (1, "u1"), "8uc1": (1, "u1"), "8uc3": (3, "u1"), "mono16": (1, "u2"),
+    "16uc1": (1, "u2"), "32fc1": (1, "f4"), "rgb16": (3, "u2"), "bgr16": (3, "u2"),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class CompressedImageView:
+    header: HeaderView
+    format: str
+    data: U8
+
+
+@dataclass(frozen=True, slots=True)
+class ImuView:
+    header: HeaderView
+    orientation: QuaternionView
+    orientation_covariance: F64
+    angular_velocity: Vector3View
+    angular_velocity_covariance: F64
+    linear_acceleration: Vector3View
+    linear_acceleration_covariance: F64
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryView:
+    header: HeaderView
+    child_frame_id: str
+    pose: PoseWithCovarianceView
+    twist: TwistWithCovarianceView
+
+
+@dataclass(frozen=True, slots=True)
+class TFMessageView:
+    transforms: tuple[TransformStampedView, ...]
+
+
+# --------------------------------------------------------------------------------------------
+# Cursor over one serialised message.
+
+_LE = {c: struct.Struct("<" + c) for c in ("I", "i", "B", "f", "d", "II", "iI", "7f", "3d", "4d")}
+_BE = {c: struct.Struct(">" + c) for c in _LE}
+
+
+class _Cursor:
+    """Reads CDR (aligned, encapsulation header) or ROS1 (packed) primitives."""
+
+    __slots__ = ("buf", "cdr", "order", "pos", "st")
+
+    def __init__(self, buf: Buffer, *, cdr: bool) -> None:
+        self.buf = buf
+        self.cdr = cdr
+        if cdr:
+            little = buf[1] & 1 == 1
+            self.pos = 4
+        else:
+            little = True
+            self.pos = 0
+        self.order = "<" if little else ">"
+        self.st = _LE if little else _BE
+
+    def align(self, n: int) -> None:
+        if self.cdr:
+            self.pos += -(self.pos - 4) % n
+
+    def unpack(self, code: str, size: int, align: int) -> tuple[Any, ...]:
+        if self.cdr:
+            self.pos += -(self.pos - 4) % align
+        values = self.st[code].unpack_from(self.buf, self.pos)
+        self.pos += size
+        return values
+
+    def u32(self) -> int:
+        return int(self.unpack("I", 4, 4)[0])
+
+    def u8(self) -> int:
+        value = self.buf[self.pos]
+        self.pos += 1
+        return int(value)
+
+    def string(self) -> str:
+        n = self.u32()
+        start = self.pos
+        self.pos += n
+        end = start + n - 1 if self.cdr and n > 0 else start + n
+        return bytes(self.buf[start:end]).decode()
+
+    def header(self) -> HeaderView:
+        if self.cdr:
+            sec, nanosec = self.unpack("iI", 8, 4)
+            return HeaderView(TimeView(sec, nanosec), self.string())
+        seq, sec, nanosec = self.unpack("I", 4, 4)[0], *self.unpack("iI", 8, 4)
+        return HeaderView(TimeView(sec, nanosec), self.string(), seq)
+
+    def array(self, code: str, count: int) -> npt.NDArray[Any]:
+        dtype = np.dtype(self.order + code)
+        self.align(dtype.itemsize)
+        arr = np.frombuffer(self.buf, dtype=dtype, count=count, offset=self.pos)
+        self.pos += count * dtype.itemsize
+        return arr
+
+    def sequence(self, code: str) -> npt.NDArray[Any]:
+        return self.array(code, self.u32())
+
+    def vector3(self) -> Vector3View:
+        return Vector3View(*self.unpack("3d", 24, 8))
+
+    def quaternion(self) -> QuaternionView:
+        return QuaternionView(*self.unpack("4d", 32, 8))
+
+
+def _laserscan(buf: Buffer, cdr: bool) -> LaserScanView:
+    c = _Cursor(buf, cdr=cdr)
+    header = c.header()
+    a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max = c.unpack("7f", 28, 4)
+    return LaserScanView(
+        header, a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max,
+        c.sequence("f4"), c.sequence("f4"),
+    )
+
+
+def _range(buf: Buffer, cdr: bool) -> RangeView:
+    c = _Cursor(buf, cdr=cdr)
+    header = c.header()
+    radiation = c.u8()
+    fov, min_r, max_r, rng = (c.unpack("f", 4, 4)[0] for _ in range(4))
+    return RangeView(header, radiation, fov, min_r, max_r, rng)
+
+
+def _pointcloud2(buf: Buffer, cdr: bool) -> PointCloud2View:
+    c = _Cursor(buf, cdr=cdr)
+    header = c.header()
+    height, width = c.unpack("II", 8, 4)
+    fields = []
+    for _ in range(c.u32()):
+        name = c.string()
+        offset = c.u32()
+        datatype = c.u8()
+        fields.append(PointFieldView(name, offset, datatype, c.u32()))
+    is_bigendian = bool(c.u8())
+    point_step, row_step = c.unpack("II", 8, 4)
+    data = c.sequence("u1")
+    is_dense = bool(c.u8())
+    return PointCloud2View(
+        header, height, width, tuple(fields), is_bigendian, point_step, row_step, data, is_dense
+    )
+
+
+def _image(buf: Buffer, cdr: bool) -> ImageView:
+    c = _Cursor(buf, cdr=cdr)
+    header = c.header()
+    height, width = c.unpack("II", 8, 4)
+    encoding = c.string()
+    is_bigendian = c.u8()
+    step = c.u32()
+    return ImageView(header, height, width, encoding, is_bigendian, step, c.sequence("u1"))
+
+
+def _compressed_image(buf: Buffer, cdr: bool) -> CompressedImageView:
+    c = _Cursor(buf, cdr=cdr)
+    header = c.header()
+    fmt = c.string()
+    return CompressedImageView(header, fmt, c.sequence("u1"))
+
+
+def _imu(buf: Buffer, cdr: bool) -> ImuView:
+    c = _Cursor(buf, cdr=cdr)
+    header = c.header()
+    orientation = c.quaternion()
+    orientation_cov = c.array("f8", 9)
+    angular = c.vector3()
+    angular_cov = c.array("f8", 9)
+    linear = c.vector3()
+    return ImuView(
+        header, orientation, orientation_cov, angular, angular_cov, linear, c.array("f8", 9)
+    )
+
+
+def _odometry(buf: Buffer, cdr: bool) -> OdometryView:
+    c = _Cursor(buf, cdr=cdr)
+    header = c.header()
+    child = c.string()
+    pose = PoseView(c.vector3(), c.quaternion())
+    pose_cov = c.array("f8", 36)
+    twist = TwistView(c.vector3(), c.vector3())
+    twist_cov = c.array("f8", 36)
+    return OdometryView(
+        header,
+        child,
+        PoseWithCovarianceView(pose, pose_cov),
+        TwistWithCovarianceView(twist, twist_cov),
+    )
+
+
+def _tfmessage(buf: Buffer, cdr: bool) -> TFMessageView:
+    c = _Cursor(buf, cdr=cdr)
+    transforms = []
+    for _ in range(c.u32()):
+        header = c.header()
+        child = c.string()
+        transforms.append(
+            TransformStampedView(header, child, TransformView(c.vector3(), c.quaternion()))
+        )
+    return TFMessageView(tuple(transforms))
+
+
+_PARSERS: dict[str, Callable[[Buffer, bool], Any]] = {
+    "sensor_msgs/msg/LaserScan": _laserscan,
+    "sensor_msgs/msg/Range": _range,
+    "sensor_msgs/msg/PointCloud2": _pointcloud2,
+    "sensor_msgs/msg/Image": _image,
+    "sensor_msgs/msg/CompressedImage": _compressed_image,
+    "sensor_msgs/msg/Imu": _imu,
+    "nav_msgs/msg/Odometry": _odometry,
+    "tf2_msgs/msg/TFMessage": _tfmessage,
+    "tf/msg/tfMessage": _tfmessage,
+}
+
+HOT_TYPES = frozenset(_PARSERS)
+
+
+def _layout(fielddefs: dict[str, Any], msgtype: str) -> Any:
+    """The field layout of ``msgtype`` with nested types expanded (constants and names of
+    nested types ignored), comparable across type stores."""
+    if msgtype not in fielddefs:
+        return None
+    _consts, fields = fielddefs[msgtype]
+    return tuple((name, _node(fielddefs, int(kind), spec)) for name, (kind, spec) in fields)
+
+
+def _node(fielddefs: dict[str, Any], kind: int, spec: Any) -> Any:
+    # rosbags Nodetype: BASE=1 (name, bound), NAME=2 (type name), ARRAY=3 / SEQUENCE=4
+    # ((subkind, subspec), length).
+    if kind == 1:
+        return ("base", spec[0], spec[1])
+    if kind == 2:
+        return ("msg", _layout(fielddefs, spec))
+    (subkind, subspec), length = spec
+    return ("array" if kind == 3 else "seq", _node(fielddefs, int(subkind), subspec), length)
+
+
+def parser_for(
+    msgtype: str, fielddefs: dict[str, Any], *, ros1: bool
+) -> Callable[[Buffer], Any] | None:
+    """A zero-copy parser for ``msgtype`` if the recording's definition is the standard one."""
+    parse = _PARSERS.get(msgtype)
+    if parse is None:
+        return None
+    from replay.sources.typestores import ros1_typestore, ros2_typestore
+
+    if msgtype == "tf/msg/tfMessage" and not ros1:
+        return None
+    reference = (ros1_typestore() if ros1 else ros2_typestore()).fielddefs
+    ref_type = "tf2_msgs/msg/TFMessage" if msgtype == "tf/msg/tfMessage" else msgtype
+    expected = _layout(reference, ref_type)
+    if expected is None or _layout(fielddefs, msgtype) != expected:
+        return None
+    cdr = not ros1
+    return lambda buf: parse(buf, cdr)
