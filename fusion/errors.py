@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from replay.errors import FusionReplayError
 
-__all__ = ["FusionError", "ModuleConfigError", "ModuleNotFoundError_", "ModelError"]
+__all__ = ["FusionError", "ModelError", "ModuleConfigError", "UnknownModuleError"]
 
 
 class FusionError(FusionReplayError):
@@ -20,7 +20,7 @@ class ModuleConfigError(FusionError):
         super().__init__(f"module {module!r}: {key}: {reason}")
 
 
-class ModuleNotFoundError_(FusionError):  # noqa: N801 - keeps the builtin name free
+class UnknownModuleError(FusionError):
     """No module of that name is registered."""
 
     def __init__(self, name: str, known: list[str]) -> None:

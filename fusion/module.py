@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
-from fusion.products import Product, Pose
+from fusion.products import Pose, Product
 
 __all__ = ["Module", "ModuleFrame", "TransformLookup"]
 

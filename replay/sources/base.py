@@ -7,11 +7,12 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 __all__ = [
     "Channel",
     "Message",
+    "RawItem",
     "RawMessage",
     "ReaderBackend",
     "SalvageReport",
@@ -58,6 +59,16 @@ class Message:
     data: Any
 
 
+def _message_constructor() -> Any:
+    from replay.sources._fast import fast_constructor
+
+    return fast_constructor(Message)
+
+
+make_message = _message_constructor()
+"""``make_message(topic, msgtype, log_time_ns, stamp_ns, data)``: the readers' fast path."""
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Channel:
     """A stream inside one file: what a backend knows before decoding anything."""
@@ -74,8 +85,7 @@ class Channel:
     last_ns: int | None
 
 
-@dataclass(frozen=True, slots=True)
-class RawMessage:
+class RawMessage(NamedTuple):
     """An undecoded message as a backend yields it, in log-time order."""
 
     channel: Channel
@@ -97,6 +107,10 @@ class SalvageReport:
         return self.skipped_bytes > 0 or self.skipped_records > 0 or bool(self.reason)
 
 
+RawItem = tuple[Channel, int, bytes | memoryview]
+"""What a backend yields: channel, log time (ns), payload. Plain tuples: this is the hot loop."""
+
+
 class ReaderBackend(Protocol):
     """What a format backend offers the recording: channels and raw messages."""
 
@@ -114,6 +128,6 @@ class ReaderBackend(Protocol):
         channel_ids: frozenset[int] | None,
         start_ns: int | None,
         end_ns: int | None,
-    ) -> Iterator[RawMessage]: ...
+    ) -> Iterator[RawItem]: ...
 
     def close(self) -> None: ...

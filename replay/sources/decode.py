@@ -47,6 +47,11 @@ def _header_stamp(data: Any) -> int | None:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def _view_stamp(data: Any) -> int | None:
+    stamp = data.header.stamp
+    return stamp.sec * 1_000_000_000 + stamp.nanosec  # type: ignore[no-any-return]
+
+
 def _json_stamp(data: Any) -> int | None:
     """``header.stamp`` of a JSON message written the ROS way, else ``None``."""
     stamp = getattr(getattr(data, "header", None), "stamp", None)
@@ -206,7 +211,8 @@ class DecoderFactory:
         if msgtype in HOT_TYPES:
             parse = parser_for(msgtype, fielddefs, ros1=ros1)
             if parse is not None:
-                return ChannelDecoder(channel.topic, msgtype, parse, stamp, True)
+                view_stamp = _view_stamp if has_header else None
+                return ChannelDecoder(channel.topic, msgtype, parse, view_stamp, True)
 
         primary = store.deserialize_ros1 if ros1 else store.deserialize_cdr
         backup = fallback.deserialize_ros1 if ros1 else fallback.deserialize_cdr

@@ -15,16 +15,18 @@ from __future__ import annotations
 import heapq
 import itertools
 import mmap
+import os
 import struct
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
 
 from replay.errors import RecordingError
-from replay.sources.base import Channel, RawMessage, SalvageReport
+from replay.sources.base import Channel, RawItem, SalvageReport
 from replay.sources.ros1_backend import normalize_ros1_type
 
 __all__ = ["MAGIC", "McapBackend"]
@@ -256,12 +258,13 @@ class McapBackend:
                     channel.last_ns = hi if channel.last_ns is None else max(channel.last_ns, hi)
             return
         # No message indexes: counts from statistics, times from one pass over the chunks.
-        for raw in self.raw_messages(None, None, None):
-            channel = self._channels[raw.channel.id]
+        self._channel_objs = self._make_channels()
+        for chan, log_ns, _payload in self.raw_messages(None, None, None):
+            channel = self._channels[chan.id]
             channel.count += 1
             if channel.first_ns is None:
-                channel.first_ns = raw.log_time_ns
-            channel.last_ns = raw.log_time_ns
+                channel.first_ns = log_ns
+            channel.last_ns = log_ns
         if stats_counts:
             for cid, count in stats_counts.items():
                 if cid in self._channels:
@@ -319,9 +322,13 @@ class McapBackend:
         pos += 8
         if pos + nbytes > stop:
             raise _TruncatedError(offset)
-        data = buf[pos : pos + nbytes]
+        # Chunk bodies are read with pread, not through the map: no page faults in the hot
+        # loop, and the messages' views keep only their own chunk alive.
+        data = os.pread(self._file.fileno(), nbytes, pos)
+        if len(data) != nbytes:
+            raise _TruncatedError(offset)
         if compression == "":
-            out: memoryview = data
+            out: memoryview = memoryview(data)
         elif compression == "zstd":
             import zstandard
 
@@ -345,23 +352,39 @@ class McapBackend:
         wanted: frozenset[int] | None,
         start_ns: int | None,
         end_ns: int | None,
-    ) -> list[tuple[int, int, int, memoryview]]:
+    ) -> list[RawItem]:
+        """The chunk's messages (channel, log time, payload view), stably sorted by log time."""
         data, begin, stop = content
-        out = []
-        order = 0
+        channels = self._channel_objs
+        out: list[RawItem] = []
+        append = out.append
+        unpack = _MSG.unpack_from
+        body = _MSG.size
+        last = -1
+        ordered = True
+        filtered = wanted is not None or start_ns is not None or end_ns is not None
+        lo = -1 if start_ns is None else start_ns
+        hi = 1 << 64 if end_ns is None else end_ns
         for op, s, e in _records(data, begin, stop):
             if op != OP_MESSAGE:
                 continue
-            cid, _seq, log_ns, _pub = _MSG.unpack_from(data, s)
-            order += 1
-            if wanted is not None and cid not in wanted:
-                continue
-            if (start_ns is not None and log_ns < start_ns) or (
-                end_ns is not None and log_ns >= end_ns
+            cid, _seq, log_ns, _pub = unpack(data, s)
+            if filtered and (
+                (wanted is not None and cid not in wanted) or log_ns < lo or log_ns >= hi
             ):
                 continue
-            out.append((log_ns, order, cid, data[s + _MSG.size : e]))
-        out.sort(key=lambda m: (m[0], m[1]))
+            channel = channels.get(cid)
+            if channel is None:
+                if self._salvage is not None:
+                    self._salvage.skipped_records += 1
+                    continue
+                raise RecordingError(self.path, f"message on unknown channel {cid}", offset=s)
+            if log_ns < last:
+                ordered = False
+            last = log_ns
+            append((channel, log_ns, data[s + body : e]))
+        if not ordered:
+            out.sort(key=itemgetter(1))  # stable: equal times keep file order
         return out
 
     def raw_messages(
@@ -369,7 +392,7 @@ class McapBackend:
         channel_ids: frozenset[int] | None,
         start_ns: int | None,
         end_ns: int | None,
-    ) -> Iterator[RawMessage]:
+    ) -> Iterator[RawItem]:
         if not self._indexed:
             yield from self._iter_sequential(channel_ids, start_ns, end_ns, count_only=False)
             return
@@ -380,27 +403,24 @@ class McapBackend:
             and (end_ns is None or c.start_ns < end_ns)
             and (channel_ids is None or not c.index_offsets or channel_ids & c.index_offsets.keys())
         ]
-        channels = self._channel_objs
         overlapping = any(b.start_ns < a.end_ns for a, b in itertools.pairwise(chunks))
         if not overlapping:
             for chunk in chunks:
-                for log_ns, _o, cid, payload in self._load_chunk(
-                    chunk, channel_ids, start_ns, end_ns
-                ):
-                    yield RawMessage(channels[cid], log_ns, payload)
+                yield from self._load_chunk(chunk, channel_ids, start_ns, end_ns)
             return
         # Overlapping chunks: merge lazily, loading a chunk when its start time comes up.
-        heap: list[tuple[int, int, int, int, int, memoryview | None]] = [
-            (c.start_ns, 0, i, 0, 0, None) for i, c in enumerate(chunks)
+        heap: list[tuple[int, int, int, int, RawItem | None]] = [
+            (c.start_ns, 0, i, 0, None) for i, c in enumerate(chunks)
         ]
         heapq.heapify(heap)
         while heap:
-            log_ns, kind, idx, _order, cid, item = heapq.heappop(heap)
+            _t, kind, idx, _j, item = heapq.heappop(heap)
             if kind == 0:
-                for t, o, c, body in self._load_chunk(chunks[idx], channel_ids, start_ns, end_ns):
-                    heapq.heappush(heap, (t, 1, idx, o, c, body))
+                loaded = self._load_chunk(chunks[idx], channel_ids, start_ns, end_ns)
+                for j, raw in enumerate(loaded):
+                    heapq.heappush(heap, (raw[1], 1, idx, j, raw))
             elif item is not None:
-                yield RawMessage(channels[cid], log_ns, item)
+                yield item
 
     def _load_chunk(
         self,
@@ -408,7 +428,7 @@ class McapBackend:
         channel_ids: frozenset[int] | None,
         start_ns: int | None,
         end_ns: int | None,
-    ) -> list[tuple[int, int, int, memoryview]]:
+    ) -> list[RawItem]:
         try:
             content = self._chunk_content(chunk.offset)
             return self._chunk_messages(content, channel_ids, start_ns, end_ns)
@@ -433,7 +453,7 @@ class McapBackend:
         end_ns: int | None,
         *,
         count_only: bool,
-    ) -> Iterator[RawMessage]:
+    ) -> Iterator[RawItem]:
         """Every intact record from the start of the file, in file order (sorted per chunk).
 
         With ``count_only`` it fills in the channel table and counts and yields nothing.
@@ -497,11 +517,11 @@ class McapBackend:
                 handle(op, buf, pos + 9, stop)
             pos = stop
             if pending and not count_only:
-                pending.sort(key=lambda m: (m[0], m[1]))
+                pending.sort()
                 for log_ns, _o, cid, payload in pending:
                     channel = self._channel_objs.get(cid)
                     if channel is not None:
-                        yield RawMessage(channel, log_ns, payload)
+                        yield (channel, log_ns, payload)
                     elif report is not None:
                         report.skipped_records += 1
                 pending.clear()

@@ -5,12 +5,21 @@ from __future__ import annotations
 import heapq
 import os
 from collections.abc import Iterable, Iterator, Sequence
+from operator import itemgetter
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 from replay.errors import RecordingError, TopicNotFoundError
-from replay.sources.base import Message, RawMessage, ReaderBackend, SalvageReport, TopicInfo
+from replay.sources.base import (
+    Message,
+    RawItem,
+    RawMessage,
+    ReaderBackend,
+    SalvageReport,
+    TopicInfo,
+    make_message,
+)
 from replay.sources.decode import ChannelDecoder, DecoderFactory
 from replay.sources.mcap_backend import MAGIC as MCAP_MAGIC
 from replay.sources.mcap_backend import McapBackend
@@ -197,9 +206,8 @@ class Recording:
             if ids is not None and not ids:
                 continue
             streams.append(backend.raw_messages(ids, start, end))
-        if len(streams) == 1:
-            return streams[0]
-        return heapq.merge(*streams, key=lambda m: m.log_time_ns)
+        merged = streams[0] if len(streams) == 1 else heapq.merge(*streams, key=itemgetter(1))
+        return map(RawMessage._make, merged)
 
     def messages(
         self,
@@ -253,19 +261,14 @@ class Recording:
 
 
 def _decoded(
-    raws: Iterator[RawMessage], decoders: dict[int, ChannelDecoder]
+    raws: Iterator[RawItem], decoders: dict[int, ChannelDecoder]
 ) -> Iterator[Message]:
-    for raw in raws:
-        dec = decoders[raw.channel.id]
-        data = dec.decode(raw.data)
-        stamp = dec.stamp(data) if dec.stamp is not None else None
-        yield Message(
-            topic=dec.topic,
-            msgtype=dec.msgtype,
-            log_time_ns=raw.log_time_ns,
-            stamp_ns=raw.log_time_ns if stamp is None else stamp,
-            data=data,
-        )
+    by_channel = {cid: (d.topic, d.msgtype, d.decode, d.stamp) for cid, d in decoders.items()}
+    for channel, log_ns, payload in raws:
+        topic, msgtype, decode, stamp_of = by_channel[channel.id]
+        data = decode(payload)
+        stamp = stamp_of(data) if stamp_of is not None else None
+        yield make_message(topic, msgtype, log_ns, log_ns if stamp is None else stamp, data)
 
 
 def open_recording(paths: PathLike | Sequence[PathLike], *, salvage: bool = False) -> Recording:

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from replay.errors import RecordingError
-from replay.sources.base import Channel, RawMessage, SalvageReport
+from replay.sources.base import Channel, RawItem, SalvageReport
 
 __all__ = ["ROS1_MAGIC", "Ros1Backend", "normalize_ros1_type"]
 
@@ -126,7 +126,7 @@ class Ros1Backend:
         channel_ids: frozenset[int] | None,
         start_ns: int | None,
         end_ns: int | None,
-    ) -> Iterator[RawMessage]:
+    ) -> Iterator[RawItem]:
         channels = self._channel_objs
         if self._reader is not None:
             from rosbags.rosbag1 import ReaderError
@@ -139,7 +139,7 @@ class Ros1Backend:
                 return
             try:
                 for conn, time_ns, data in self._reader.messages(wanted, start_ns, end_ns):
-                    yield RawMessage(channels[conn.id], time_ns, data)
+                    yield (channels[conn.id], time_ns, data)
             except (ReaderError, struct.error, ValueError, OSError) as err:
                 raise RecordingError(self.path, f"corrupted bag data ({_reason(err)})") from None
             return
@@ -151,7 +151,7 @@ class Ros1Backend:
                 end_ns is not None and time_ns >= end_ns
             ):
                 continue
-            yield RawMessage(channels[cid], time_ns, data)
+            yield (channels[cid], time_ns, data)
 
     # -- salvage -----------------------------------------------------------------------------
 

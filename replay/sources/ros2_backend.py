@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from replay.errors import RecordingError
-from replay.sources.base import Channel, RawMessage, SalvageReport
+from replay.sources.base import Channel, RawItem, SalvageReport
 
 __all__ = ["Ros2SqliteBackend", "read_bag_metadata", "storage_files"]
 
@@ -154,7 +154,7 @@ class Ros2SqliteBackend:
         channel_ids: frozenset[int] | None,
         start_ns: int | None,
         end_ns: int | None,
-    ) -> Iterator[RawMessage]:
+    ) -> Iterator[RawItem]:
         where, args = [], []
         if channel_ids is not None:
             if not channel_ids:
@@ -186,7 +186,7 @@ class Ros2SqliteBackend:
                         continue
                     raise RecordingError(self.path, f"message of unknown topic id {tid}")
                 payload = decompressor.decompress(data) if decompressor else data
-                yield RawMessage(channel, int(stamp), payload)
+                yield (channel, int(stamp), payload)
         except sqlite3.DatabaseError as err:
             if self._salvage is None:
                 raise RecordingError(

@@ -14,8 +14,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -39,10 +38,10 @@ F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
 Buffer = bytes | memoryview
+T = TypeVar("T")
 
 
-@dataclass(frozen=True, slots=True)
-class TimeView:
+class TimeView(NamedTuple):
     sec: int
     nanosec: int
 
@@ -51,68 +50,58 @@ class TimeView:
         return self.sec * 1_000_000_000 + self.nanosec
 
 
-@dataclass(frozen=True, slots=True)
-class HeaderView:
+class HeaderView(NamedTuple):
     stamp: TimeView
     frame_id: str
     seq: int | None = None
     """ROS1 only (``None`` for ROS2 messages, whose Header has no ``seq``)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Vector3View:
+class Vector3View(NamedTuple):
     x: float
     y: float
     z: float
 
 
-@dataclass(frozen=True, slots=True)
-class QuaternionView:
+class QuaternionView(NamedTuple):
     x: float
     y: float
     z: float
     w: float
 
 
-@dataclass(frozen=True, slots=True)
-class PoseView:
+class PoseView(NamedTuple):
     position: Vector3View
     orientation: QuaternionView
 
 
-@dataclass(frozen=True, slots=True)
-class PoseWithCovarianceView:
+class PoseWithCovarianceView(NamedTuple):
     pose: PoseView
     covariance: F64
 
 
-@dataclass(frozen=True, slots=True)
-class TwistView:
+class TwistView(NamedTuple):
     linear: Vector3View
     angular: Vector3View
 
 
-@dataclass(frozen=True, slots=True)
-class TwistWithCovarianceView:
+class TwistWithCovarianceView(NamedTuple):
     twist: TwistView
     covariance: F64
 
 
-@dataclass(frozen=True, slots=True)
-class TransformView:
+class TransformView(NamedTuple):
     translation: Vector3View
     rotation: QuaternionView
 
 
-@dataclass(frozen=True, slots=True)
-class TransformStampedView:
+class TransformStampedView(NamedTuple):
     header: HeaderView
     child_frame_id: str
     transform: TransformView
 
 
-@dataclass(frozen=True, slots=True)
-class LaserScanView:
+class LaserScanView(NamedTuple):
     header: HeaderView
     angle_min: float
     angle_max: float
@@ -130,8 +119,7 @@ class LaserScanView:
         return self.angle_min + self.angle_increment * np.arange(n, dtype=np.float64)
 
 
-@dataclass(frozen=True, slots=True)
-class RangeView:
+class RangeView(NamedTuple):
     header: HeaderView
     radiation_type: int
     field_of_view: float
@@ -140,19 +128,17 @@ class RangeView:
     range: float
 
 
-@dataclass(frozen=True, slots=True)
-class PointFieldView:
+class PointFieldView(NamedTuple):
     name: str
     offset: int
     datatype: int
-    count: int
+    count: int  # type: ignore[assignment]  # the ROS field name shadows tuple.count
 
 
 _POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
-@dataclass(frozen=True, slots=True)
-class PointCloud2View:
+class PointCloud2View(NamedTuple):
     header: HeaderView
     height: int
     width: int
@@ -164,7 +150,7 @@ class PointCloud2View:
     is_dense: bool
 
     @property
-    def dtype(self) -> np.dtype[Any]:
+    def dtype(self) -> np.dtype[Any]:  # type: ignore[override]
         """The structured dtype of one point (field offsets and ``point_step`` honoured)."""
         order = ">" if self.is_bigendian else "<"
         names, formats, offsets = [], [], []
@@ -209,8 +195,7 @@ class PointCloud2View:
         return out
 
 
-@dataclass(frozen=True, slots=True)
-class ImageView:
+class ImageView(NamedTuple):
     header: HeaderView
     height: int
     width: int
@@ -237,15 +222,13 @@ _IMAGE_ENCODINGS: dict[str, tuple[int, str]] = {
 }
 
 
-@dataclass(frozen=True, slots=True)
-class CompressedImageView:
+class CompressedImageView(NamedTuple):
     header: HeaderView
     format: str
     data: U8
 
 
-@dataclass(frozen=True, slots=True)
-class ImuView:
+class ImuView(NamedTuple):
     header: HeaderView
     orientation: QuaternionView
     orientation_covariance: F64
@@ -255,22 +238,21 @@ class ImuView:
     linear_acceleration_covariance: F64
 
 
-@dataclass(frozen=True, slots=True)
-class OdometryView:
+class OdometryView(NamedTuple):
     header: HeaderView
     child_frame_id: str
     pose: PoseWithCovarianceView
     twist: TwistWithCovarianceView
 
 
-@dataclass(frozen=True, slots=True)
-class TFMessageView:
+class TFMessageView(NamedTuple):
     transforms: tuple[TransformStampedView, ...]
 
 
 # --------------------------------------------------------------------------------------------
 # Cursor over one serialised message.
 
+_U32_LE = struct.Struct("<I")
 _LE = {c: struct.Struct("<" + c) for c in ("I", "i", "B", "f", "d", "II", "iI", "7f", "3d", "4d")}
 _BE = {c: struct.Struct(">" + c) for c in _LE}
 
@@ -321,12 +303,12 @@ class _Cursor:
     def header(self) -> HeaderView:
         if self.cdr:
             sec, nanosec = self.unpack("iI", 8, 4)
-            return HeaderView(TimeView(sec, nanosec), self.string())
+            return _Header(_Time(sec, nanosec), self.string(), None)
         seq, sec, nanosec = self.unpack("I", 4, 4)[0], *self.unpack("iI", 8, 4)
-        return HeaderView(TimeView(sec, nanosec), self.string(), seq)
+        return _Header(_Time(sec, nanosec), self.string(), seq)
 
     def array(self, code: str, count: int) -> npt.NDArray[Any]:
-        dtype = np.dtype(self.order + code)
+        dtype = _DTYPES[self.order + code]
         self.align(dtype.itemsize)
         arr = np.frombuffer(self.buf, dtype=dtype, count=count, offset=self.pos)
         self.pos += count * dtype.itemsize
@@ -336,17 +318,65 @@ class _Cursor:
         return self.array(code, self.u32())
 
     def vector3(self) -> Vector3View:
-        return Vector3View(*self.unpack("3d", 24, 8))
+        return _Vector3(*self.unpack("3d", 24, 8))
 
     def quaternion(self) -> QuaternionView:
-        return QuaternionView(*self.unpack("4d", 32, 8))
+        return _Quaternion(*self.unpack("4d", 32, 8))
+
+
+_DTYPES = {
+    order + code: np.dtype(order + code)
+    for order in "<>"
+    for code in ("f4", "f8", "u1", "i1", "u2", "i2", "u4", "i4", "u8", "i8")
+}
+_F4LE = _DTYPES["<f4"]
+_tnew = tuple.__new__
+_CDR_HEAD = struct.Struct("<iII")
+_ROS1_HEAD = struct.Struct("<IiII")
+_SCAN_FIXED = struct.Struct("<7fI")
 
 
 def _laserscan(buf: Buffer, cdr: bool) -> LaserScanView:
+    if cdr and buf[1] == 1:
+        # The common case, little-endian CDR: one struct call per block, one array for both
+        # sequences (CDR aligns them to 4 bytes, so both are slices of one float32 view).
+        sec, nanosec, n = _CDR_HEAD.unpack_from(buf, 4)
+        pos = 16 + n
+        frame_id = bytes(buf[16 : pos - 1]).decode() if n else ""
+        pos += -pos % 4
+        a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, n_ranges = (
+            _SCAN_FIXED.unpack_from(buf, pos)
+        )
+        pos = (pos + 32) // 4
+        floats = np.frombuffer(buf, _F4LE, len(buf) // 4)
+        ranges = floats[pos : pos + n_ranges]
+        pos += n_ranges
+        (n_int,) = _U32_LE.unpack_from(buf, pos * 4)
+        intensities = floats[pos + 1 : pos + 1 + n_int]
+        return _tnew(LaserScanView, (
+            _tnew(HeaderView, (_tnew(TimeView, (sec, nanosec)), frame_id, None)),
+            a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, ranges, intensities,
+        ))
+    if not cdr:
+        seq, sec, nanosec, n = _ROS1_HEAD.unpack_from(buf, 0)
+        pos = 16 + n
+        frame_id = bytes(buf[16:pos]).decode()
+        a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, n_ranges = (
+            _SCAN_FIXED.unpack_from(buf, pos)
+        )
+        pos += 32
+        ranges = np.frombuffer(buf, _F4LE, n_ranges, pos)
+        pos += 4 * n_ranges
+        (n_int,) = _U32_LE.unpack_from(buf, pos)
+        intensities = np.frombuffer(buf, _F4LE, n_int, pos + 4)
+        return _tnew(LaserScanView, (
+            _tnew(HeaderView, (_tnew(TimeView, (sec, nanosec)), frame_id, seq)),
+            a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, ranges, intensities,
+        ))
     c = _Cursor(buf, cdr=cdr)
     header = c.header()
     a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max = c.unpack("7f", 28, 4)
-    return LaserScanView(
+    return _LaserScan(
         header, a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max,
         c.sequence("f4"), c.sequence("f4"),
     )
@@ -357,7 +387,7 @@ def _range(buf: Buffer, cdr: bool) -> RangeView:
     header = c.header()
     radiation = c.u8()
     fov, min_r, max_r, rng = (c.unpack("f", 4, 4)[0] for _ in range(4))
-    return RangeView(header, radiation, fov, min_r, max_r, rng)
+    return _Range(header, radiation, fov, min_r, max_r, rng)
 
 
 def _pointcloud2(buf: Buffer, cdr: bool) -> PointCloud2View:
@@ -369,12 +399,12 @@ def _pointcloud2(buf: Buffer, cdr: bool) -> PointCloud2View:
         name = c.string()
         offset = c.u32()
         datatype = c.u8()
-        fields.append(PointFieldView(name, offset, datatype, c.u32()))
+        fields.append(_PointField(name, offset, datatype, c.u32()))
     is_bigendian = bool(c.u8())
     point_step, row_step = c.unpack("II", 8, 4)
     data = c.sequence("u1")
     is_dense = bool(c.u8())
-    return PointCloud2View(
+    return _PointCloud2(
         header, height, width, tuple(fields), is_bigendian, point_step, row_step, data, is_dense
     )
 
@@ -386,14 +416,14 @@ def _image(buf: Buffer, cdr: bool) -> ImageView:
     encoding = c.string()
     is_bigendian = c.u8()
     step = c.u32()
-    return ImageView(header, height, width, encoding, is_bigendian, step, c.sequence("u1"))
+    return _Image(header, height, width, encoding, is_bigendian, step, c.sequence("u1"))
 
 
 def _compressed_image(buf: Buffer, cdr: bool) -> CompressedImageView:
     c = _Cursor(buf, cdr=cdr)
     header = c.header()
     fmt = c.string()
-    return CompressedImageView(header, fmt, c.sequence("u1"))
+    return _CompressedImage(header, fmt, c.sequence("u1"))
 
 
 def _imu(buf: Buffer, cdr: bool) -> ImuView:
@@ -404,7 +434,7 @@ def _imu(buf: Buffer, cdr: bool) -> ImuView:
     angular = c.vector3()
     angular_cov = c.array("f8", 9)
     linear = c.vector3()
-    return ImuView(
+    return _Imu(
         header, orientation, orientation_cov, angular, angular_cov, linear, c.array("f8", 9)
     )
 
@@ -413,15 +443,15 @@ def _odometry(buf: Buffer, cdr: bool) -> OdometryView:
     c = _Cursor(buf, cdr=cdr)
     header = c.header()
     child = c.string()
-    pose = PoseView(c.vector3(), c.quaternion())
+    pose = _Pose(c.vector3(), c.quaternion())
     pose_cov = c.array("f8", 36)
-    twist = TwistView(c.vector3(), c.vector3())
+    twist = _Twist(c.vector3(), c.vector3())
     twist_cov = c.array("f8", 36)
-    return OdometryView(
+    return _Odometry(
         header,
         child,
-        PoseWithCovarianceView(pose, pose_cov),
-        TwistWithCovarianceView(twist, twist_cov),
+        _PoseWithCovariance(pose, pose_cov),
+        _TwistWithCovariance(twist, twist_cov),
     )
 
 
@@ -432,10 +462,40 @@ def _tfmessage(buf: Buffer, cdr: bool) -> TFMessageView:
         header = c.header()
         child = c.string()
         transforms.append(
-            TransformStampedView(header, child, TransformView(c.vector3(), c.quaternion()))
+            _TransformStamped(header, child, _Transform(c.vector3(), c.quaternion()))
         )
-    return TFMessageView(tuple(transforms))
+    return _TFMessage(tuple(transforms))
 
+
+def _maker(cls: type[T]) -> Callable[..., T]:
+    """Positional constructor without the NamedTuple ``__new__`` wrapper (a third the cost)."""
+    new = tuple.__new__
+
+    def make(*values: Any) -> T:
+        return new(cls, values)  # type: ignore[type-var]
+
+    return make
+
+
+_Time = _maker(TimeView)
+_Header = _maker(HeaderView)
+_Vector3 = _maker(Vector3View)
+_Quaternion = _maker(QuaternionView)
+_LaserScan = _maker(LaserScanView)
+_Range = _maker(RangeView)
+_PointField = _maker(PointFieldView)
+_PointCloud2 = _maker(PointCloud2View)
+_Image = _maker(ImageView)
+_CompressedImage = _maker(CompressedImageView)
+_Imu = _maker(ImuView)
+_Pose = _maker(PoseView)
+_Twist = _maker(TwistView)
+_PoseWithCovariance = _maker(PoseWithCovarianceView)
+_TwistWithCovariance = _maker(TwistWithCovarianceView)
+_Odometry = _maker(OdometryView)
+_Transform = _maker(TransformView)
+_TransformStamped = _maker(TransformStampedView)
+_TFMessage = _maker(TFMessageView)
 
 _PARSERS: dict[str, Callable[[Buffer, bool], Any]] = {
     "sensor_msgs/msg/LaserScan": _laserscan,

@@ -1,0 +1,604 @@
+"""Per-beam neural scan fusion (the study's feed-forward networks), training, saving, inference.
+
+Features of one beam, for each sensor in ``NNConfig.inputs`` (in that order):
+
+* ``<sensor>_range``: the range clipped to ``[0, range_max_m]`` and divided by ``range_max_m``;
+  ``+inf`` ("no return / no obstacle") is a valid reading at ``range_max_m`` (1.0); a missing
+  reading (``nan``: outside the sensor's field of view, invalid) is filled with 0.0;
+* ``<sensor>_valid``: 1.0 for a reading, 0.0 for a missing one (``nan``, or exactly 0, which
+  range drivers use for "invalid").
+
+With ``use_angle`` the beam's ``cos`` and ``sin`` follow. The target is the ground-truth range
+clipped to ``[0, range_max_m]`` (``inf`` → ``range_max_m``), in the same units; beams whose truth
+is ``nan`` are not trained on. The network outputs the fused range in those units, which
+inference clips to ``[0, 1]`` and scales back to metres. Training on all beams (not only the
+fusion FoV) teaches the network to pass the LiDAR through where no other sensor sees.
+
+torch is imported inside the functions that need it, so importing this module is cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+import numpy.typing as npt
+
+from fusion.errors import FusionError, ModelError, ModuleConfigError
+from fusion.module import ModuleFrame
+from fusion.products import Product, Scan
+from fusion.rule import (
+    DEFAULT_SONAR_LEFT,
+    DEFAULT_SONAR_RIGHT,
+    SonarMount,
+    as_scan,
+    sonar_beams_for_scan,
+)
+from fusion.sonar import combine_beams
+
+if TYPE_CHECKING:
+    import torch
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "PRESETS",
+    "SENSORS",
+    "BeamDataset",
+    "NNConfig",
+    "NumpyMLP",
+    "ScanNNModule",
+    "ScanNNParams",
+    "TrainedModel",
+    "beam_dataset",
+    "build_model",
+    "feature_names",
+    "make_features",
+    "train",
+]
+
+F32 = npt.NDArray[np.float32]
+I64 = npt.NDArray[np.int64]
+
+SENSORS = ("lidar", "sonar", "camera")
+FORMAT = "fusion-replay/scan-nn"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class NNConfig:
+    """A network and how it is trained. ``hidden``: widths of the hidden layers (ReLU)."""
+
+    inputs: tuple[str, ...] = ("lidar", "sonar")
+    hidden: tuple[int, ...] = (64, 64, 64)
+    epochs: int = 40
+    lr: float = 3e-3
+    batch_size: int = 1024
+    seed: int = 0
+    weight_decay: float = 0.0
+    val_fraction: float = 0.15
+    """Share of scans held out for validation: the *last* scans, so neighbours do not leak."""
+    range_max_m: float = 3.5
+    """Normalisation: ranges are clipped to this and divided by it (TurtleBot3 LDS: 3.5 m)."""
+    use_angle: bool = False
+    residual: bool = False
+    """Predict a correction added to the (normalised) LiDAR feature instead of the range."""
+    lr_schedule: str = "constant"
+    """``constant`` or ``cosine`` (decays to 5 % of ``lr`` over the epochs)."""
+    keep_best: bool = False
+    """Restore the epoch with the lowest validation loss at the end."""
+
+    def validate(self) -> None:
+        if not self.inputs or any(s not in SENSORS for s in self.inputs):
+            raise ModelError(f"inputs must be a non-empty subset of {SENSORS}, got {self.inputs}")
+        if len(set(self.inputs)) != len(self.inputs):
+            raise ModelError(f"inputs repeat a sensor: {self.inputs}")
+        if self.residual and "lidar" not in self.inputs:
+            raise ModelError("residual needs 'lidar' among the inputs")
+        if any(h <= 0 for h in self.hidden):
+            raise ModelError(f"hidden sizes must be > 0, got {self.hidden}")
+        if self.epochs < 0 or self.batch_size <= 0 or not self.lr > 0:
+            raise ModelError("epochs >= 0, batch_size > 0 and lr > 0 are required")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ModelError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if not self.range_max_m > 0:
+            raise ModelError("range_max_m must be > 0")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ModelError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["inputs"] = list(self.inputs)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> NNConfig:
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ModelError(f"unknown NNConfig keys {unknown}")
+        kw = dict(d)
+        for key in ("inputs", "hidden"):
+            if key in kw:
+                kw[key] = tuple(kw[key])
+        cfg = cls(**kw)
+        cfg.validate()
+        return cfg
+
+
+PRESETS: Mapping[str, NNConfig] = {
+    # The study's networks: ReLU, He-uniform, Adam, MSE.
+    "study-lidar-sonar": NNConfig(
+        inputs=("lidar", "sonar"), hidden=(60,) * 6, epochs=35, lr=1e-3, batch_size=256
+    ),
+    "study-lidar-camera-sonar": NNConfig(
+        inputs=("lidar", "camera", "sonar"), hidden=(80,) * 50, epochs=150, lr=1e-3, batch_size=256
+    ),
+    # Our defaults: shallower, residual on the LiDAR, cosine decay, best-validation checkpoint.
+    "lidar-sonar": NNConfig(
+        inputs=("lidar", "sonar"),
+        hidden=(64, 64, 64),
+        epochs=40,
+        lr=3e-3,
+        batch_size=1024,
+        residual=True,
+        lr_schedule="cosine",
+        keep_best=True,
+    ),
+    "lidar-camera-sonar": NNConfig(
+        inputs=("lidar", "camera", "sonar"),
+        hidden=(96, 96, 96, 96),
+        epochs=40,
+        lr=3e-3,
+        batch_size=1024,
+        residual=True,
+        lr_schedule="cosine",
+        keep_best=True,
+    ),
+}
+
+
+def feature_names(config: NNConfig) -> tuple[str, ...]:
+    names: list[str] = []
+    for s in config.inputs:
+        names += [f"{s}_range", f"{s}_valid"]
+    if config.use_angle:
+        names += ["angle_cos", "angle_sin"]
+    return tuple(names)
+
+
+def _norm(r: npt.ArrayLike, range_max_m: float) -> tuple[F32, F32]:
+    a = np.asarray(r, dtype=np.float32)
+    valid = ~np.isnan(a) & (a != 0.0)
+    value = np.where(valid, np.clip(np.nan_to_num(a, posinf=range_max_m), 0.0, range_max_m), 0.0)
+    return (value / range_max_m).astype(np.float32), valid.astype(np.float32)
+
+
+def make_features(
+    config: NNConfig,
+    *,
+    lidar_m: npt.ArrayLike | None = None,
+    sonar_m: npt.ArrayLike | None = None,
+    camera_m: npt.ArrayLike | None = None,
+    angles_rad: npt.ArrayLike | None = None,
+) -> F32:
+    """Features ``(..., F) float32`` of beams of any shape (``(B,)``, ``(S, B)``, ``(N,)``)."""
+    given = {"lidar": lidar_m, "sonar": sonar_m, "camera": camera_m}
+    shape: tuple[int, ...] | None = None
+    for v in given.values():
+        if v is not None:
+            shape = np.shape(v)
+            break
+    if shape is None:
+        raise FusionError("make_features needs at least one sensor's ranges")
+    cols: list[F32] = []
+    for s in config.inputs:
+        v = given[s]
+        arr = np.full(shape, np.nan, dtype=np.float32) if v is None else np.asarray(v, np.float32)
+        if arr.shape != shape:
+            raise FusionError(f"{s} ranges have shape {arr.shape}, expected {shape}")
+        cols += list(_norm(arr, config.range_max_m))
+    if config.use_angle:
+        if angles_rad is None:
+            raise FusionError("this network uses the beam angle: pass angles_rad")
+        a = np.broadcast_to(np.asarray(angles_rad, dtype=np.float64), shape)
+        cols += [np.cos(a).astype(np.float32), np.sin(a).astype(np.float32)]
+    return np.stack(cols, axis=-1)
+
+
+def target_from_truth(truth_m: npt.ArrayLike, range_max_m: float) -> F32:
+    """Normalised target: truth clipped to ``[0, range_max_m]`` / ``range_max_m`` (nan stays)."""
+    t = np.asarray(truth_m, dtype=np.float32)
+    return (np.clip(np.nan_to_num(t, nan=np.nan, posinf=range_max_m), 0, range_max_m)
+            / range_max_m).astype(np.float32)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class BeamDataset:
+    """Per-beam training rows: ``(N,)`` ranges per sensor (``nan`` missing), truth, scan index."""
+
+    lidar_m: F32
+    sonar_m: F32
+    camera_m: F32
+    angle_rad: F32
+    truth_m: F32
+    scan_index: I64
+
+    def __len__(self) -> int:
+        return int(self.truth_m.shape[0])
+
+
+def beam_dataset(
+    *,
+    lidar_m: npt.ArrayLike,
+    truth_m: npt.ArrayLike,
+    sonar_m: npt.ArrayLike | None = None,
+    camera_m: npt.ArrayLike | None = None,
+    angles_rad: npt.ArrayLike | None = None,
+    mask: npt.ArrayLike | None = None,
+) -> BeamDataset:
+    """Rows from aligned per-scan arrays ``(S, B)`` (sonar/camera: per beam, ``nan`` where unseen).
+
+    ``mask`` (``(B,)`` or ``(S, B)`` bool) picks the beams to keep (e.g. the fusion FoV); beams
+    with a ``nan`` truth are dropped.
+    """
+    lidar = np.atleast_2d(np.asarray(lidar_m, dtype=np.float32))
+    s, b = lidar.shape
+    truth = np.asarray(truth_m, dtype=np.float32).reshape(s, b)
+
+    def opt(x: npt.ArrayLike | None) -> F32:
+        if x is None:
+            return np.full((s, b), np.nan, dtype=np.float32)
+        return np.asarray(x, dtype=np.float32).reshape(s, b)
+
+    sonar, camera = opt(sonar_m), opt(camera_m)
+    angles = (
+        np.zeros(b, dtype=np.float32)
+        if angles_rad is None
+        else np.asarray(angles_rad, dtype=np.float32).reshape(b)
+    )
+    keep = ~np.isnan(truth)
+    if mask is not None:
+        keep &= np.broadcast_to(np.asarray(mask, dtype=bool), (s, b))
+    rows, cols = np.nonzero(keep)
+    return BeamDataset(
+        lidar_m=lidar[rows, cols],
+        sonar_m=sonar[rows, cols],
+        camera_m=camera[rows, cols],
+        angle_rad=angles[cols],
+        truth_m=truth[rows, cols],
+        scan_index=rows.astype(np.int64),
+    )
+
+
+def build_model(config: NNConfig, seed: int | None = None) -> torch.nn.Module:
+    """The MLP: Linear+ReLU per hidden width, a linear output; He-uniform weights, zero biases."""
+    import torch
+    from torch import nn
+
+    if seed is not None:
+        torch.manual_seed(seed)
+    layers: list[nn.Module] = []
+    width = len(feature_names(config))
+    for h in config.hidden:
+        lin = nn.Linear(width, h)
+        nn.init.kaiming_uniform_(lin.weight, nonlinearity="relu")
+        nn.init.zeros_(lin.bias)
+        layers += [lin, nn.ReLU()]
+        width = h
+    out = nn.Linear(width, 1)
+    nn.init.kaiming_uniform_(out.weight, nonlinearity="linear")
+    nn.init.zeros_(out.bias)
+    if config.residual:
+        nn.init.zeros_(out.weight)
+    layers.append(out)
+    return nn.Sequential(*layers)
+
+
+@dataclass(slots=True, kw_only=True)
+class NumpyMLP:
+    """The same network as plain numpy matrices (fast for single scans, no torch needed)."""
+
+    weights: list[F32]
+    biases: list[F32]
+    residual_index: int | None
+
+    def __call__(self, x: F32) -> F32:
+        h = x
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = h @ w + b
+            if i < last:
+                np.maximum(h, 0.0, out=h)
+        y = h[..., 0]
+        if self.residual_index is not None:
+            y = y + x[..., self.residual_index]
+        return y.astype(np.float32)
+
+
+@dataclass(slots=True, kw_only=True)
+class TrainedModel:
+    """A network with its config; ``history`` holds per-epoch ``train_loss`` and ``val_loss``."""
+
+    config: NNConfig
+    model: Any
+    history: dict[str, list[float]] = field(default_factory=dict)
+
+    @property
+    def features(self) -> tuple[str, ...]:
+        return feature_names(self.config)
+
+    def _residual_index(self) -> int | None:
+        return self.features.index("lidar_range") if self.config.residual else None
+
+    def predict(
+        self,
+        *,
+        lidar_m: npt.ArrayLike | None = None,
+        sonar_m: npt.ArrayLike | None = None,
+        camera_m: npt.ArrayLike | None = None,
+        angles_rad: npt.ArrayLike | None = None,
+    ) -> F32:
+        """Fused ranges in metres, same shape as the inputs (``(B,)`` or ``(S, B)``), batched."""
+        import torch
+
+        x = make_features(
+            self.config, lidar_m=lidar_m, sonar_m=sonar_m, camera_m=camera_m, angles_rad=angles_rad
+        )
+        self.model.eval()
+        with torch.inference_mode():
+            y = self.forward_normalised(torch.from_numpy(x.reshape(-1, x.shape[-1])))
+        out: F32 = np.clip(y.numpy(), 0.0, 1.0) * np.float32(self.config.range_max_m)
+        return out.reshape(x.shape[:-1]).astype(np.float32)
+
+    def forward_normalised(self, x: torch.Tensor) -> torch.Tensor:
+        y: torch.Tensor = self.model(x)[:, 0]
+        idx = self._residual_index()
+        return y + x[:, idx] if idx is not None else y
+
+    def to_numpy(self) -> NumpyMLP:
+        import torch
+
+        ws: list[F32] = []
+        bs: list[F32] = []
+        for m in self.model:
+            if isinstance(m, torch.nn.Linear):
+                ws.append(m.weight.detach().numpy().T.astype(np.float32).copy())
+                bs.append(m.bias.detach().numpy().astype(np.float32).copy())
+        return NumpyMLP(weights=ws, biases=bs, residual_index=self._residual_index())
+
+    def save(self, path: str | Path) -> Path:
+        """Weights, config, feature list, normalisation and format version in one file."""
+        import torch
+
+        out = Path(path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        blob = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "config": self.config.to_dict(),
+            "features": list(self.features),
+            "normalisation": {"range_max_m": self.config.range_max_m},
+            "history": {k: list(v) for k, v in self.history.items()},
+            "state_dict": self.model.state_dict(),
+        }
+        torch.save(blob, out)
+        return out
+
+    @classmethod
+    def load(cls, path: str | Path, *, inputs: tuple[str, ...] | None = None) -> TrainedModel:
+        """Load a saved model; raises :class:`ModelError` when it does not fit (or ``inputs``)."""
+        import pickle
+
+        import torch
+
+        src = Path(path)
+        try:
+            blob = torch.load(src, map_location="cpu", weights_only=True)
+        except FileNotFoundError as err:
+            raise ModelError(f"{src}: no such model file") from err
+        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError) as err:
+            raise ModelError(f"{src}: not a fusion-replay scan-nn model ({err})") from err
+        if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+            raise ModelError(f"{src}: not a {FORMAT} file")
+        if blob.get("version") != FORMAT_VERSION:
+            raise ModelError(
+                f"{src}: format version {blob.get('version')}, this build reads {FORMAT_VERSION}"
+            )
+        config = NNConfig.from_dict(blob["config"])
+        if tuple(blob.get("features", ())) != feature_names(config):
+            raise ModelError(
+                f"{src}: saved features {blob.get('features')} do not match "
+                f"this build's {list(feature_names(config))}"
+            )
+        norm = blob.get("normalisation", {})
+        if norm.get("range_max_m") != config.range_max_m:
+            raise ModelError(f"{src}: normalisation {norm} does not match the config")
+        if inputs is not None and tuple(inputs) != config.inputs:
+            raise ModelError(
+                f"{src}: the model takes inputs {list(config.inputs)}, expected {list(inputs)}"
+            )
+        model = build_model(config)
+        try:
+            model.load_state_dict(blob["state_dict"])
+        except (RuntimeError, KeyError) as err:
+            raise ModelError(f"{src}: weights do not fit the saved config ({err})") from err
+        model.eval()
+        history = {str(k): [float(x) for x in v] for k, v in blob.get("history", {}).items()}
+        return cls(config=config, model=model, history=history)
+
+
+def train(
+    dataset: BeamDataset,
+    config: NNConfig,
+    *,
+    progress: bool = False,
+    threads: int | None = None,
+) -> TrainedModel:
+    """Train with Adam on the MSE; deterministic for a given ``config.seed`` and thread count.
+
+    The validation split is by scan: the last ``val_fraction`` of the scan indices.
+    """
+    import torch
+    from tqdm import tqdm
+
+    config.validate()
+    if len(dataset) == 0:
+        raise ModelError("the training set is empty")
+    prev_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        x_all = make_features(
+            config,
+            lidar_m=dataset.lidar_m,
+            sonar_m=dataset.sonar_m,
+            camera_m=dataset.camera_m,
+            angles_rad=dataset.angle_rad,
+        )
+        y_all = target_from_truth(dataset.truth_m, config.range_max_m)
+        scans = np.unique(dataset.scan_index)
+        n_val = math.floor(len(scans) * config.val_fraction)
+        val_scans = scans[len(scans) - n_val :] if n_val > 0 else scans[:0]
+        is_val = np.isin(dataset.scan_index, val_scans)
+        x_tr = torch.from_numpy(np.ascontiguousarray(x_all[~is_val]))
+        y_tr = torch.from_numpy(np.ascontiguousarray(y_all[~is_val]))
+        x_va = torch.from_numpy(np.ascontiguousarray(x_all[is_val]))
+        y_va = torch.from_numpy(np.ascontiguousarray(y_all[is_val]))
+        if x_tr.shape[0] == 0:
+            raise ModelError("no training rows left after the validation split")
+
+        model = build_model(config, seed=config.seed)
+        trained = TrainedModel(config=config, model=model)
+        gen = torch.Generator().manual_seed(config.seed)
+        opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        steps_per_epoch = math.ceil(x_tr.shape[0] / config.batch_size)
+        total = max(1, steps_per_epoch * config.epochs)
+        sched = (
+            torch.optim.lr_scheduler.LambdaLR(
+                opt, lambda k: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(k, total) / total))
+            )
+            if config.lr_schedule == "cosine"
+            else None
+        )
+        loss_fn = torch.nn.MSELoss()
+        history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
+        best: tuple[float, dict[str, Any]] | None = None
+        bar = tqdm(range(config.epochs), desc="train scan-nn", unit="epoch", disable=not progress)
+        for _epoch in bar:
+            model.train()
+            perm = torch.randperm(x_tr.shape[0], generator=gen)
+            total_loss = 0.0
+            for k in range(steps_per_epoch):
+                idx = perm[k * config.batch_size : (k + 1) * config.batch_size]
+                opt.zero_grad(set_to_none=True)
+                loss = loss_fn(trained.forward_normalised(x_tr[idx]), y_tr[idx])
+                loss.backward()
+                opt.step()
+                if sched is not None:
+                    sched.step()
+                total_loss += float(loss.detach()) * int(idx.shape[0])
+            history["train_loss"].append(total_loss / x_tr.shape[0])
+            model.eval()
+            with torch.inference_mode():
+                val = (
+                    float(loss_fn(trained.forward_normalised(x_va), y_va))
+                    if x_va.shape[0]
+                    else math.nan
+                )
+            history["val_loss"].append(val)
+            if config.keep_best and math.isfinite(val) and (best is None or val < best[0]):
+                best = (val, {k: v.detach().clone() for k, v in model.state_dict().items()})
+            scale = config.range_max_m
+            bar.set_postfix(
+                train_rmse_m=f"{math.sqrt(history['train_loss'][-1]) * scale:.3f}",
+                val_rmse_m=f"{math.sqrt(val) * scale:.3f}" if math.isfinite(val) else "-",
+            )
+        if best is not None:
+            model.load_state_dict(best[1])
+        model.eval()
+        trained.history = history
+        return trained
+    finally:
+        torch.set_num_threads(prev_threads)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ScanNNParams:
+    """Parameters of :class:`ScanNNModule`."""
+
+    model_path: str
+    inputs: tuple[str, ...] | None = None
+    """Expected network inputs (checked at load); ``None`` accepts the saved ones."""
+    sonar_left: SonarMount = DEFAULT_SONAR_LEFT
+    sonar_right: SonarMount = DEFAULT_SONAR_RIGHT
+
+
+class ScanNNModule:
+    """Inputs ``lidar`` (Scan or LaserScan), ``sonar_left``/``sonar_right`` (filtered
+    RangeReadings), ``camera`` (Scan on the LiDAR's beams); output ``fused`` (Scan)."""
+
+    name: ClassVar[str] = "scan_nn"
+    inputs: ClassVar[tuple[str, ...]] = ("lidar", "sonar_left", "sonar_right", "camera")
+    outputs: ClassVar[tuple[str, ...]] = ("fused",)
+    Params = ScanNNParams
+
+    def __init__(self, params: ScanNNParams) -> None:
+        self.params = params
+        if not params.model_path:
+            raise ModuleConfigError(self.name, "model_path", "a trained model file is required")
+        self.model = TrainedModel.load(params.model_path, inputs=params.inputs)
+
+    @classmethod
+    def from_model(cls, model: TrainedModel, params: ScanNNParams | None = None) -> ScanNNModule:
+        """A module around an in-memory model (no file)."""
+        self = cls.__new__(cls)
+        self.params = params if params is not None else ScanNNParams(model_path="")
+        self.model = model
+        return self
+
+    def reset(self) -> None:
+        """Stateless (the sonar filters upstream hold the state)."""
+
+    def step(self, frame: ModuleFrame) -> Mapping[str, Product]:
+        lidar = frame.get("lidar")
+        if lidar is None:
+            return {}
+        scan = as_scan(lidar, frame.stamp_ns)
+        sonar = None
+        if "sonar" in self.model.config.inputs:
+            per = sonar_beams_for_scan(
+                scan,
+                [frame.get("sonar_left"), frame.get("sonar_right")],
+                [self.params.sonar_left, self.params.sonar_right],
+                frame,
+            )
+            sonar = combine_beams(per)
+        camera = None
+        if "camera" in self.model.config.inputs and frame.get("camera") is not None:
+            camera = as_scan(frame.get("camera")).ranges_m
+            if camera.shape != scan.ranges_m.shape:
+                n_cam, n_lidar = camera.shape[0], scan.ranges_m.shape[0]
+                raise FusionError(f"{self.name}: camera has {n_cam} beams, LiDAR {n_lidar}")
+        fused = self.model.predict(
+            lidar_m=scan.ranges_m,
+            sonar_m=sonar,
+            camera_m=camera,
+            angles_rad=scan.angles_rad,
+        )
+        return {
+            "fused": Scan(
+                stamp_ns=scan.stamp_ns,
+                frame_id=scan.frame_id,
+                angle_min_rad=scan.angle_min_rad,
+                angle_increment_rad=scan.angle_increment_rad,
+                ranges_m=fused,
+                range_min_m=scan.range_min_m,
+                range_max_m=scan.range_max_m,
+            )
+        }

@@ -1,0 +1,297 @@
+"""``fusion-replay metrics …``: a click group; each sub-command is one function.
+
+Import-light: only click at import time; the scoring modules load when a command runs. To add a
+command, write one ``@metrics.command("name")`` function here (or register one from another
+module with ``metrics.add_command``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import TYPE_CHECKING, Any
+
+import click
+
+if TYPE_CHECKING:
+    from metrics.bootstrap import ConfidenceInterval
+    from metrics.evaluation import BenchmarkResult
+    from metrics.tracking import TrackingResult
+
+__all__ = ["metrics"]
+
+
+@click.group(name="metrics")
+def metrics() -> None:
+    """Score predictions against ground truth."""
+
+
+def _no_nan(obj: Any) -> Any:
+    """JSON has no NaN: undefined values (e.g. a range error without ranges) become null."""
+    if isinstance(obj, dict):
+        return {k: _no_nan(v) for k, v in obj.items()}
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    return obj
+
+
+def _json_value(v: float | int) -> float | int:
+    return int(v) if isinstance(v, int) else float(v)
+
+
+def _summary(result: TrackingResult, *, curves: bool) -> dict[str, Any]:
+    out: dict[str, Any] = {k: _json_value(v) for k, v in result.summary().items()}
+    if curves:
+        out["curves"] = result.curves()
+    return out
+
+
+def _class_json(
+    sequences: dict[str, TrackingResult], combined: TrackingResult, *, curves: bool
+) -> dict[str, Any]:
+    if len(sequences) == 1:
+        return _summary(combined, curves=curves)
+    return {
+        "sequences": {name: _summary(r, curves=curves) for name, r in sequences.items()},
+        "combined": _summary(combined, curves=curves),
+    }
+
+
+def _bootstrap(
+    result: BenchmarkResult, *, n_resamples: int, unit: str | None, seed: int
+) -> tuple[str, dict[str, ConfidenceInterval]]:
+    """Intervals of the class-combined row; units are sequences (per class) or frames."""
+    from metrics.bootstrap import bootstrap_tracking
+
+    multi = len(result.classes) > 1
+    data = {
+        (f"{cls}/{name}" if multi else name): seq
+        for cls, c in result.classes.items()
+        for name, seq in c.data.items()
+    }
+    chosen = unit or ("sequence" if len(data) > 1 else "frame")
+    core_thr = 0.5 if result.similarity == "center" else result.threshold
+    intervals = bootstrap_tracking(
+        data,
+        unit="sequence" if chosen == "sequence" else "frame",
+        n_resamples=n_resamples,
+        seed=seed,
+        threshold=core_thr,
+    )
+    return chosen, intervals
+
+
+def _ci_json(unit: str, intervals: dict[str, ConfidenceInterval]) -> dict[str, Any]:
+    out: dict[str, Any] = {"unit": unit}
+    for k, v in intervals.items():
+        out[k] = {"value": v.value, "std": v.std, "low": v.low, "high": v.high}
+        out[k]["confidence"] = v.confidence
+        out[k]["resamples"] = v.n_resamples
+    return out
+
+
+def _ci_text(unit: str, intervals: dict[str, ConfidenceInterval]) -> str:
+    first = next(iter(intervals.values()))
+    head = (
+        f"bootstrap ({first.n_resamples} resamples of {unit}s, "
+        f"{100 * first.confidence:.0f}% interval), combined row:"
+    )
+    rows = [
+        f"  {k:<5} {100 * v.value:5.1f} ± {100 * v.std:.1f}"
+        f"  [{100 * v.low:.1f}, {100 * v.high:.1f}]"
+        for k, v in intervals.items()
+    ]
+    return "\n".join([head, *rows])
+
+
+def _render(
+    result: BenchmarkResult,
+    *,
+    as_json: bool,
+    per_class: bool,
+    curves: bool,
+    ci: tuple[str, dict[str, ConfidenceInterval]] | None = None,
+) -> str:
+    from metrics.tables import format_track_table
+    from metrics.tracking import combine_results
+
+    classes = result.classes
+    names = list(next(iter(classes.values())).sequences)
+    overall = combine_results([c.combined for c in classes.values()])
+    doc: dict[str, Any]
+    if len(classes) == 1 or not per_class:
+        # One table: classes combined by summing detections (TrackEval's det-averaged rule).
+        seqs = {n: combine_results([c.sequences[n] for c in classes.values()]) for n in names}
+        if as_json:
+            doc = _class_json(seqs, overall, curves=curves)
+            if ci is not None:
+                doc["bootstrap"] = _ci_json(*ci)
+            return json.dumps(doc, indent=2)
+        rows = [(n, r.summary()) for n, r in seqs.items()]
+        if len(rows) > 1:
+            rows.append(("COMBINED", overall.summary()))
+        text = format_track_table(rows)
+        return text if ci is None else f"{text}\n\n{_ci_text(*ci)}"
+    if as_json:
+        doc = {
+            "classes": {
+                k: _class_json(c.sequences, c.combined, curves=curves) for k, c in classes.items()
+            },
+            "combined": _summary(overall, curves=curves),
+        }
+        if ci is not None:
+            doc["bootstrap"] = _ci_json(*ci)
+        return json.dumps(doc, indent=2)
+    blocks = []
+    for cls, c in classes.items():
+        rows = [(n, r.summary()) for n, r in c.sequences.items()]
+        if len(rows) > 1:
+            rows.append(("COMBINED", c.combined.summary()))
+        blocks.append(f"[{cls}]\n{format_track_table(rows)}")
+    blocks.append(f"[all classes]\n{format_track_table([('COMBINED', overall.summary())])}")
+    if ci is not None:
+        blocks.append(_ci_text(*ci))
+    return "\n\n".join(blocks)
+
+
+@metrics.command("track")
+@click.option(
+    "--gt", "gt", multiple=True, required=True, help="Ground-truth file or directory (repeatable)."
+)
+@click.option(
+    "--pred",
+    "pred",
+    multiple=True,
+    required=True,
+    help="Prediction file or directory, paired in order.",
+)
+@click.option(
+    "--format", "fmt", type=click.Choice(["mot", "kitti"]), default="mot", show_default=True
+)
+@click.option(
+    "--similarity",
+    type=click.Choice(["iou2d", "iou3d", "bev", "center"]),
+    default="iou2d",
+    show_default=True,
+)
+@click.option(
+    "--threshold", type=float, default=None,
+    help="Match threshold: similarity for IoUs (default 0.5); metres for center (default 2).",
+)  # fmt: skip
+@click.option("--classes", default=None, help="Comma-separated classes (KITTI: car,pedestrian).")
+@click.option(
+    "--benchmark", "mot_benchmark", type=click.Choice(["auto", "MOT15", "MOT16", "MOT17", "MOT20"]),
+    default="auto", show_default=True, help="MOTChallenge preprocessing rules.",
+)  # fmt: skip
+@click.option(
+    "--json", "as_json", is_flag=True, help="Print the numbers as JSON (fractions 0..1, counts)."
+)
+@click.option("--per-class", is_flag=True, help="One table (or JSON block) per class.")
+@click.option("--curves", is_flag=True, help="Add HOTA's per-alpha curves to the JSON.")
+@click.option(
+    "--bootstrap",
+    "n_boot",
+    type=click.IntRange(min=0),
+    default=0,
+    help="Bootstrap resamples for confidence intervals of the combined row (0: none).",
+)
+@click.option(
+    "--bootstrap-unit",
+    type=click.Choice(["sequence", "frame"]),
+    default=None,
+    help="Resample sequences (default with several) or frames (default with one).",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Bootstrap seed.")
+def track(
+    gt: tuple[str, ...],
+    pred: tuple[str, ...],
+    fmt: str,
+    similarity: str,
+    threshold: float | None,
+    classes: str | None,
+    mot_benchmark: str,
+    as_json: bool,
+    per_class: bool,
+    curves: bool,
+    n_boot: int,
+    bootstrap_unit: str | None,
+    seed: int,
+) -> None:
+    """CLEAR MOT, IDF1 and HOTA of tracker output against ground truth."""
+    from metrics.evaluation import evaluate_benchmark, pair_inputs
+
+    pairs = pair_inputs(gt, pred, fmt=fmt)  # type: ignore[arg-type]
+    cls_list = [c.strip().lower() for c in classes.split(",") if c.strip()] if classes else None
+    result = evaluate_benchmark(
+        pairs,
+        fmt=fmt,  # type: ignore[arg-type]
+        similarity=similarity,
+        threshold=threshold,
+        classes=cls_list,
+        mot_benchmark=mot_benchmark,  # type: ignore[arg-type]
+    )
+    ci = None
+    if n_boot:
+        ci = _bootstrap(result, n_resamples=n_boot, unit=bootstrap_unit, seed=seed)
+    click.echo(_render(result, as_json=as_json, per_class=per_class, curves=curves, ci=ci))
+
+
+@metrics.command("detect")
+@click.option("--gt", "gt", multiple=True, required=True, help="Ground truth (one scene per pair).")
+@click.option("--pred", "pred", multiple=True, required=True, help="Predictions, paired in order.")
+@click.option(
+    "--format", "fmt", type=click.Choice(["kitti", "kitti-object", "mot"]), default="kitti",
+    show_default=True, help="kitti: tracking label_02 files; kitti-object: label_2 files or dirs.",
+)  # fmt: skip
+@click.option(
+    "--similarity", type=click.Choice(["iou2d", "iou3d", "bev", "center"]), default="iou2d",
+    show_default=True,
+)  # fmt: skip
+@click.option("--threshold", type=float, default=None, help="As for 'track'.")
+@click.option("--class-agnostic", is_flag=True, help="Match across classes.")
+@click.option("--json", "as_json", is_flag=True, help="Print the numbers as JSON.")
+def detect(
+    gt: tuple[str, ...],
+    pred: tuple[str, ...],
+    fmt: str,
+    similarity: str,
+    threshold: float | None,
+    class_agnostic: bool,
+    as_json: bool,
+) -> None:
+    """Precision / false-positive rate / miss rate per class and scene, and range errors."""
+    from pathlib import Path
+
+    from metrics.detection import DetectionResult, format_detection_table
+    from metrics.errors import MetricsError
+    from metrics.evaluation import SequencePair, evaluate_detection_benchmark, pair_inputs
+
+    if fmt == "kitti-object":
+        if len(gt) != len(pred):
+            raise MetricsError(f"{len(gt)} --gt but {len(pred)} --pred: give them in pairs")
+        pairs = [
+            SequencePair(name=Path(g).stem if Path(g).is_file() else Path(g).resolve().parent.name
+                         or Path(g).name, gt_path=Path(g), pred_path=Path(p))
+            for g, p in zip(gt, pred, strict=True)
+        ]  # fmt: skip
+    else:
+        pairs = pair_inputs(gt, pred, fmt="mot" if fmt == "mot" else "kitti")
+    results = evaluate_detection_benchmark(
+        pairs,
+        fmt=fmt,  # type: ignore[arg-type]
+        similarity=similarity,
+        threshold=threshold,
+        class_aware=not class_agnostic,
+    )
+    if as_json:
+        combined = DetectionResult.combine(results.values())
+        doc = {
+            "scenes": {
+                s: {c: v.summary() for c, v in r.per_class.items()} for s, r in results.items()
+            },
+            "combined": {c: v.summary() for c, v in combined.per_class.items()},
+            "all": combined.total.summary(),
+        }
+        click.echo(json.dumps(_no_nan(doc), indent=2))
+        return
+    click.echo(format_detection_table(results))

@@ -1,0 +1,325 @@
+"""KITTI tracking ``label_02`` and object ``label_2`` files, calibration, and TrackEval's KITTI
+preprocessing (``Kitti2DBox.get_preprocessed_seq_data``).
+
+Tracking rows: ``frame id type truncated occluded alpha x1 y1 x2 y2 h w l x y z rot_y [score]``;
+object rows are the same without ``frame id``. Boxes are in the rectified camera frame
+(x right, y down, z forward; ``x, y, z`` the bottom centre). For 3D similarities they are turned
+into z-up boxes ``x, y, z, l, w, h, yaw`` (x forward, y left) by :func:`boxes_z_up`.
+
+Preprocessing, per evaluated class (car or pedestrian): gt of the class and its distractor
+(van for car, person-sitting for pedestrian) are matched to predictions of the class; predictions
+matched to a distractor, truncated (> 0) or occluded (> 2) gt are removed; unmatched predictions
+lower than 25 px or more than half inside a DontCare region are removed; then only the class's
+unoccluded, untruncated gt is kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
+
+from metrics.errors import FormatError, MetricsError
+from metrics.similarity import center_similarity, iou_2d, iou_3d, iou_bev
+from metrics.tracking import SequenceData, sequence_from_frames
+
+__all__ = [
+    "CLASS_IDS",
+    "KittiLabels",
+    "boxes_z_up",
+    "kitti_similarity",
+    "load_kitti_sequence",
+    "preprocess_kitti",
+    "read_kitti_calib",
+    "read_kitti_labels",
+]
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+EPS = float(np.finfo("float").eps)
+
+CLASS_IDS = {
+    "car": 1, "van": 2, "truck": 3, "pedestrian": 4, "person": 5, "person_sitting": 5,
+    "cyclist": 6, "tram": 7, "misc": 8, "dontcare": 9, "car_2": 1,
+}  # fmt: skip
+DISTRACTORS = {"car": (2,), "pedestrian": (5,)}
+MAX_OCCLUSION = 2
+MAX_TRUNCATION = 0
+MIN_HEIGHT_PX = 25.0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class KittiLabels:
+    """The rows of one KITTI label file as columns; ``line`` is the 1-based line number."""
+
+    path: str
+    frame: I64
+    ids: I64
+    classes: I64
+    truncation: F64
+    occlusion: I64
+    alpha: F64
+    bbox_xyxy: F64
+    dims_hwl_m: F64
+    location_in_camera_m: F64
+    rot_y_rad: F64
+    score: F64
+    line: I64
+
+    def rows(self, mask: npt.NDArray[np.bool_] | I64) -> KittiLabels:
+        return KittiLabels(
+            path=self.path, frame=self.frame[mask], ids=self.ids[mask],
+            classes=self.classes[mask], truncation=self.truncation[mask],
+            occlusion=self.occlusion[mask], alpha=self.alpha[mask],
+            bbox_xyxy=self.bbox_xyxy[mask], dims_hwl_m=self.dims_hwl_m[mask],
+            location_in_camera_m=self.location_in_camera_m[mask], rot_y_rad=self.rot_y_rad[mask],
+            score=self.score[mask], line=self.line[mask],
+        )  # fmt: skip
+
+
+def read_kitti_labels(path: str | Path, *, tracking: bool = True) -> KittiLabels:
+    """Parse a tracking (``label_02``) or, with ``tracking=False``, an object (``label_2``) file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise FormatError(p, None, f"cannot read: {err}") from err
+    lead = 2 if tracking else 0
+    need = lead + 15
+    nums: list[list[float]] = []
+    head: list[tuple[int, int, int]] = []
+    lines: list[int] = []
+    for n, raw in enumerate(text.splitlines(), start=1):
+        parts = raw.split()
+        if not parts:
+            continue
+        if len(parts) not in (need, need + 1):
+            raise FormatError(p, n, f"expected {need} or {need + 1} fields, got {len(parts)}")
+        name = parts[lead].lower()
+        if name not in CLASS_IDS:
+            raise FormatError(p, n, f"unknown object type {parts[lead]!r}")
+        try:
+            frame = int(parts[0]) if tracking else 0
+            ident = int(parts[1]) if tracking else len(lines)
+            vals = [float(x) for x in parts[lead + 1 :]]
+        except ValueError as err:
+            raise FormatError(p, n, f"not a number: {err}") from err
+        if len(vals) == 14:
+            vals.append(1.0)
+        head.append((frame, ident, CLASS_IDS[name]))
+        nums.append(vals)
+        lines.append(n)
+    arr = np.asarray(nums, dtype=np.float64).reshape(len(nums), 15)
+    h = np.asarray(head, dtype=np.int64).reshape(len(head), 3)
+    return KittiLabels(
+        path=str(p), frame=h[:, 0], ids=h[:, 1], classes=h[:, 2],
+        truncation=arr[:, 0], occlusion=arr[:, 1].astype(np.int64), alpha=arr[:, 2],
+        bbox_xyxy=arr[:, 3:7].copy(), dims_hwl_m=arr[:, 7:10].copy(),
+        location_in_camera_m=arr[:, 10:13].copy(), rot_y_rad=arr[:, 13].copy(),
+        score=arr[:, 14].copy(),
+        line=np.asarray(lines, dtype=np.int64),
+    )  # fmt: skip
+
+
+_CALIB_KEYS = {
+    "P0": "P0", "P1": "P1", "P2": "P2", "P3": "P3",
+    "R0_rect": "R0_rect", "R_rect": "R0_rect",
+    "Tr_velo_to_cam": "Tr_velo_to_cam", "Tr_velo_cam": "Tr_velo_to_cam",
+    "Tr_imu_to_velo": "Tr_imu_to_velo", "Tr_imu_velo": "Tr_imu_to_velo",
+}  # fmt: skip
+
+
+def read_kitti_calib(path: str | Path) -> dict[str, F64]:
+    """Calibration with either key style (object ``P2:``/``R0_rect:``/``Tr_velo_to_cam:`` or
+    tracking ``R_rect``/``Tr_velo_cam``); returns ``P0..P3`` (3x4), ``R0_rect`` (3x3),
+    ``Tr_velo_to_cam`` and ``Tr_imu_to_velo`` (3x4) under the object-format names.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise FormatError(p, None, f"cannot read: {err}") from err
+    out: dict[str, F64] = {}
+    for n, raw in enumerate(text.splitlines(), start=1):
+        parts = raw.replace(":", " ", 1).split()
+        if not parts:
+            continue
+        key = _CALIB_KEYS.get(parts[0])
+        if key is None:
+            raise FormatError(p, n, f"unknown calibration key {parts[0]!r}")
+        try:
+            vals = np.asarray([float(x) for x in parts[1:]], dtype=np.float64)
+        except ValueError as err:
+            raise FormatError(p, n, f"not a number: {err}") from err
+        shape = (3, 3) if key == "R0_rect" else (3, 4)
+        if vals.size != shape[0] * shape[1]:
+            raise FormatError(
+                p, n, f"{parts[0]} needs {shape[0] * shape[1]} numbers, got {vals.size}"
+            )
+        out[key] = vals.reshape(shape)
+    return out
+
+
+def boxes_z_up(labels: KittiLabels) -> F64:
+    """``(N, 7)`` boxes ``x, y, z, l, w, h, yaw`` with z up, x forward, y left, centre."""
+    loc = labels.location_in_camera_m
+    h, w, length = labels.dims_hwl_m[:, 0], labels.dims_hwl_m[:, 1], labels.dims_hwl_m[:, 2]
+    return np.stack(
+        [loc[:, 2], -loc[:, 0], -loc[:, 1] + h / 2, length, w, h, -labels.rot_y_rad], axis=1
+    )
+
+
+def kitti_similarity(
+    gt: KittiLabels, pred: KittiLabels, *, similarity: str, threshold: float
+) -> F64:
+    """``(G, P)`` similarity: ``iou2d`` (image boxes), ``iou3d``, ``bev``, or ``center``
+    (``threshold`` is then the match distance in metres)."""
+    if similarity == "iou2d":
+        return iou_2d(gt.bbox_xyxy, pred.bbox_xyxy, box_format="xyxy")
+    if similarity == "iou3d":
+        return iou_3d(boxes_z_up(gt), boxes_z_up(pred))
+    if similarity == "bev":
+        return iou_bev(boxes_z_up(gt), boxes_z_up(pred))
+    if similarity == "center":
+        return center_similarity(
+            boxes_z_up(gt)[:, :3], boxes_z_up(pred)[:, :3], match_distance_m=threshold
+        )
+    raise MetricsError(f"unknown similarity {similarity!r}")
+
+
+def _ioa(boxes: F64, regions: F64) -> F64:
+    """Intersection over the area of ``boxes`` (TrackEval ``do_ioa``)."""
+    mn = np.minimum(boxes[:, np.newaxis, :], regions[np.newaxis, :, :])
+    mx = np.maximum(boxes[:, np.newaxis, :], regions[np.newaxis, :, :])
+    inter = np.maximum(mn[..., 2] - mx[..., 0], 0) * np.maximum(mn[..., 3] - mx[..., 1], 0)
+    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    out = np.zeros_like(inter)
+    ok = area > 0 + EPS
+    out[ok, :] = inter[ok, :] / area[ok][:, np.newaxis]
+    return np.asarray(out, dtype=np.float64)
+
+
+def _by_frame(labels: KittiLabels, num_frames: int) -> list[I64]:
+    order = np.argsort(labels.frame, kind="stable")
+    bounds = np.searchsorted(labels.frame[order], np.arange(num_frames + 1))
+    return [order[bounds[t] : bounds[t + 1]] for t in range(num_frames)]
+
+
+def preprocess_kitti(
+    gt: KittiLabels,
+    pred: KittiLabels,
+    *,
+    cls: str,
+    num_frames: int,
+    similarity: str = "iou2d",
+    threshold: float = 0.5,
+) -> SequenceData:
+    """TrackEval's KITTI preprocessing for ``cls`` (``car`` or ``pedestrian``)."""
+    if cls not in DISTRACTORS:
+        raise MetricsError(f"KITTI evaluates 'car' and 'pedestrian', not {cls!r}")
+    for table in (gt, pred):
+        bad = np.flatnonzero((table.frame < 0) | (table.frame >= num_frames))
+        if bad.size:
+            i = int(bad[0])
+            raise FormatError(
+                table.path,
+                int(table.line[i]),
+                f"frame {int(table.frame[i])} outside 0..{num_frames - 1}",
+            )
+    cls_id = CLASS_IDS[cls]
+    distractors = DISTRACTORS[cls]
+    dontcare = gt.rows(gt.classes == CLASS_IDS["dontcare"])
+    gt = gt.rows((gt.classes != CLASS_IDS["dontcare"]) & (gt.ids >= 0))
+    pred = pred.rows(pred.ids >= 0)
+    _check_unique(gt)
+    _check_unique(pred)
+    g_frames = _by_frame(gt.rows(np.isin(gt.classes, (cls_id, *distractors))), num_frames)
+    gt_c = gt.rows(np.isin(gt.classes, (cls_id, *distractors)))
+    pred_c = pred.rows(pred.classes == cls_id)
+    p_frames = _by_frame(pred_c, num_frames)
+    dc_frames = _by_frame(dontcare, num_frames)
+    gt_ids: list[I64] = []
+    pred_ids: list[I64] = []
+    sims: list[F64] = []
+    for t in range(num_frames):
+        g = g_frames[t]
+        p = p_frames[t]
+        gt_t = gt_c.rows(g)
+        pr_t = pred_c.rows(p)
+        sim = kitti_similarity(gt_t, pr_t, similarity=similarity, threshold=threshold)
+        match_thr = 0.5  # TrackEval's preprocessing match threshold, for every similarity
+        to_remove = np.zeros(p.size, dtype=bool)
+        unmatched = np.ones(p.size, dtype=bool)
+        if g.size and p.size:
+            score = sim.copy()
+            score[score < match_thr - EPS] = 0
+            rows, cols = linear_sum_assignment(-score)
+            ok = score[rows, cols] > 0 + EPS
+            rows, cols = rows[ok], cols[ok]
+            bad = (
+                np.isin(gt_t.classes[rows], distractors)
+                | (gt_t.occlusion[rows] > MAX_OCCLUSION + EPS)
+                | (gt_t.truncation[rows].astype(np.int64) > MAX_TRUNCATION + EPS)
+            )
+            to_remove[cols[bad]] = True
+            unmatched[cols] = False
+        boxes = pr_t.bbox_xyxy
+        too_small = (boxes[:, 3] - boxes[:, 1]) <= MIN_HEIGHT_PX + EPS
+        regions = dontcare.bbox_xyxy[dc_frames[t]]
+        inside = (
+            np.any(_ioa(boxes, regions) > 0.5 + EPS, axis=1)
+            if regions.size
+            else np.zeros(p.size, bool)
+        )
+        to_remove |= unmatched & (too_small | inside)
+        keep_g = (
+            (gt_t.occlusion <= MAX_OCCLUSION)
+            & (gt_t.truncation.astype(np.int64) <= MAX_TRUNCATION)
+            & (gt_t.classes == cls_id)
+        )
+        gt_ids.append(gt_t.ids[keep_g])
+        pred_ids.append(pr_t.ids[~to_remove])
+        sims.append(sim[keep_g][:, ~to_remove])
+    return sequence_from_frames(gt_ids=gt_ids, pred_ids=pred_ids, similarity=sims)
+
+
+def _check_unique(table: KittiLabels) -> None:
+    if table.ids.size == 0:
+        return
+    key = table.frame * (int(table.ids.max()) + 1) + table.ids
+    _, first, counts = np.unique(key, return_index=True, return_counts=True)
+    dup = np.flatnonzero(counts > 1)
+    if dup.size:
+        rows = np.flatnonzero(key == key[first[dup[0]]])
+        i = int(rows[1])
+        raise FormatError(
+            table.path, int(table.line[i]),
+            f"id {int(table.ids[i])} occurs twice in frame {int(table.frame[i])} "
+            f"(first at line {int(table.line[rows[0]])})",
+        )  # fmt: skip
+
+
+def load_kitti_sequence(
+    gt_path: str | Path,
+    pred_path: str | Path,
+    *,
+    cls: str,
+    num_frames: int | None = None,
+    similarity: str = "iou2d",
+    threshold: float = 0.5,
+) -> SequenceData:
+    """Read and preprocess one KITTI tracking sequence for one class.
+
+    ``num_frames`` defaults to the last frame in either file plus one (KITTI counts from 0).
+    """
+    gt = read_kitti_labels(gt_path)
+    pred = read_kitti_labels(pred_path)
+    if num_frames is None:
+        last = [int(t.frame.max()) for t in (gt, pred) if t.frame.size]
+        num_frames = max(last) + 1 if last else 0
+    return preprocess_kitti(
+        gt, pred, cls=cls, num_frames=num_frames, similarity=similarity, threshold=threshold
+    )
