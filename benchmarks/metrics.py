@@ -39,10 +39,11 @@ MOT17_FRAMES = (600, 1050, 837, 525, 654, 900, 750)
 
 def make_benchmark(seed: int = 17, *, crowded: bool = False) -> dict[str, SequenceData]:
     rng = np.random.default_rng(seed)
+    image_wh = (640.0, 360.0) if crowded else (1920.0, 1080.0)
     out = {}
     for k, n in enumerate(MOT17_FRAMES):
         out[f"SYN-{k:02d}"] = random_sequence(
-            rng, num_frames=n, num_tracks=int(n * 0.08), image_wh=(640.0, 360.0) if crowded else (1920.0, 1080.0),
+            rng, num_frames=n, num_tracks=int(n * 0.08), image_wh=image_wh,
             miss_rate=0.25, fp_rate=0.15, swap_rate=0.002, frag_rate=0.004, noise_px=6.0,
             empty_frame_rate=0.002,
         )  # fmt: skip

@@ -8,6 +8,13 @@ Features of one beam, for each sensor in ``NNConfig.inputs`` (in that order):
 * ``<sensor>_valid``: 1.0 for a reading, 0.0 for a missing one (``nan``, or exactly 0, which
   range drivers use for "invalid").
 
+``cone_min`` is a derived input (our defaults, not the study's): for a beam inside a sonar's cone,
+the nearest valid range of the network's other range sensors (LiDAR, camera) anywhere in *that*
+cone (:func:`cone_min_ranges`). A sonar has no angular resolution; with it the per-beam network
+can tell "the sonar hears something the LiDAR/camera do not see" (glass, a low box: sonar well
+below the cone minimum) from "the sonar hears what the LiDAR already sees elsewhere in the cone"
+(sonar ≈ cone minimum), which the study's per-beam inputs cannot.
+
 With ``use_angle`` the beam's ``cos`` and ``sin`` follow. The target is the ground-truth range
 clipped to ``[0, range_max_m]`` (``inf`` → ``range_max_m``), in the same units; beams whose truth
 is ``nan`` are not trained on. The network outputs the fused range in those units, which
@@ -28,6 +35,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from fusion.depth import beams_in_fov
 from fusion.errors import FusionError, ModelError, ModuleConfigError
 from fusion.module import ModuleFrame
 from fusion.products import Product, Scan
@@ -38,7 +46,6 @@ from fusion.rule import (
     as_scan,
     sonar_beams_for_scan,
 )
-from fusion.sonar import combine_beams
 
 if TYPE_CHECKING:
     import torch
@@ -56,6 +63,7 @@ __all__ = [
     "TrainedModel",
     "beam_dataset",
     "build_model",
+    "cone_min_ranges",
     "feature_names",
     "make_features",
     "train",
@@ -64,7 +72,7 @@ __all__ = [
 F32 = npt.NDArray[np.float32]
 I64 = npt.NDArray[np.int64]
 
-SENSORS = ("lidar", "sonar", "camera")
+SENSORS = ("lidar", "sonar", "camera", "cone_min")
 FORMAT = "fusion-replay/scan-nn"
 FORMAT_VERSION = 1
 
@@ -97,6 +105,8 @@ class NNConfig:
             raise ModelError(f"inputs must be a non-empty subset of {SENSORS}, got {self.inputs}")
         if len(set(self.inputs)) != len(self.inputs):
             raise ModelError(f"inputs repeat a sensor: {self.inputs}")
+        if "cone_min" in self.inputs and "sonar" not in self.inputs:
+            raise ModelError("cone_min needs 'sonar' among the inputs")
         if self.residual and "lidar" not in self.inputs:
             raise ModelError("residual needs 'lidar' among the inputs")
         if any(h <= 0 for h in self.hidden):
@@ -185,10 +195,11 @@ def make_features(
     lidar_m: npt.ArrayLike | None = None,
     sonar_m: npt.ArrayLike | None = None,
     camera_m: npt.ArrayLike | None = None,
+    cone_min_m: npt.ArrayLike | None = None,
     angles_rad: npt.ArrayLike | None = None,
 ) -> F32:
     """Features ``(..., F) float32`` of beams of any shape (``(B,)``, ``(S, B)``, ``(N,)``)."""
-    given = {"lidar": lidar_m, "sonar": sonar_m, "camera": camera_m}
+    given = {"lidar": lidar_m, "sonar": sonar_m, "camera": camera_m, "cone_min": cone_min_m}
     shape: tuple[int, ...] | None = None
     for v in given.values():
         if v is not None:
@@ -218,6 +229,35 @@ def target_from_truth(truth_m: npt.ArrayLike, range_max_m: float) -> F32:
             / range_max_m).astype(np.float32)
 
 
+def cone_min_ranges(per_sonar_beams: npt.ArrayLike, *others_m: npt.ArrayLike | None) -> F32:
+    """The ``cone_min`` input ``(..., B) float32`` of scans ``(..., B)``.
+
+    ``per_sonar_beams`` is ``(..., K, B)``: each sonar's reading on the beams (``nan`` outside its
+    cone, :func:`fusion.sonar.sonar_to_beams`); ``others_m`` the other range sensors ``(..., B)``
+    (``nan``/``0`` invalid). Per sonar, the minimum valid reading of ``others_m`` over its cone; a
+    beam takes the value of the sonar whose range is nearest on it (the one
+    :func:`fusion.sonar.combine_beams` picks); ``inf`` when nothing valid lies in that cone,
+    ``nan`` outside every cone.
+    """
+    sb = np.asarray(per_sonar_beams, dtype=np.float32)
+    cone = ~np.isnan(sb)  # (..., K, B)
+    seen = np.full(sb.shape[:-2] + sb.shape[-1:], np.inf, dtype=np.float32)
+    for o in others_m:
+        if o is None:
+            continue
+        a = np.asarray(o, dtype=np.float32)
+        ok = np.isfinite(a) & (a > 0)
+        seen = np.minimum(seen, np.where(ok, a, np.inf))
+    per = np.where(cone, seen[..., None, :], np.inf).min(axis=-1)  # (..., K)
+    # nearest sonar on the beam: a finite reading < "no echo" (inf) in the cone < outside it
+    ranges = np.where(cone, np.where(np.isposinf(sb), 1e20, sb), 1e30)
+    pick = np.argmin(ranges, axis=-2)
+    value = np.take_along_axis(
+        np.broadcast_to(per[..., :, None], sb.shape), pick[..., None, :], axis=-2
+    )[..., 0, :]
+    return np.where(cone.any(axis=-2), value, np.nan).astype(np.float32)
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class BeamDataset:
     """Per-beam training rows: ``(N,)`` ranges per sensor (``nan`` missing), truth, scan index."""
@@ -228,6 +268,8 @@ class BeamDataset:
     angle_rad: F32
     truth_m: F32
     scan_index: I64
+    cone_min_m: F32 | None = None
+    """``None``: not computed (a network with the ``cone_min`` input cannot train on it)."""
 
     def __len__(self) -> int:
         return int(self.truth_m.shape[0])
@@ -239,6 +281,7 @@ def beam_dataset(
     truth_m: npt.ArrayLike,
     sonar_m: npt.ArrayLike | None = None,
     camera_m: npt.ArrayLike | None = None,
+    cone_min_m: npt.ArrayLike | None = None,
     angles_rad: npt.ArrayLike | None = None,
     mask: npt.ArrayLike | None = None,
 ) -> BeamDataset:
@@ -273,6 +316,18 @@ def beam_dataset(
         angle_rad=angles[cols],
         truth_m=truth[rows, cols],
         scan_index=rows.astype(np.int64),
+        cone_min_m=None if cone_min_m is None else opt(cone_min_m)[rows, cols],
+    )
+
+
+def _combine_last(per_sonar_beams: F32) -> F32:
+    """:func:`fusion.sonar.combine_beams` over axis ``-2`` of ``(..., K, B)``."""
+    sb = per_sonar_beams
+    with np.errstate(invalid="ignore"):
+        finite = np.where(np.isfinite(sb), sb, np.inf).min(axis=-2)
+    any_inf = np.isposinf(sb).any(axis=-2)
+    return np.where(np.isfinite(finite), finite, np.where(any_inf, np.inf, np.nan)).astype(
+        np.float32
     )
 
 
@@ -342,19 +397,70 @@ class TrainedModel:
         lidar_m: npt.ArrayLike | None = None,
         sonar_m: npt.ArrayLike | None = None,
         camera_m: npt.ArrayLike | None = None,
+        cone_min_m: npt.ArrayLike | None = None,
         angles_rad: npt.ArrayLike | None = None,
     ) -> F32:
         """Fused ranges in metres, same shape as the inputs (``(B,)`` or ``(S, B)``), batched."""
         import torch
 
         x = make_features(
-            self.config, lidar_m=lidar_m, sonar_m=sonar_m, camera_m=camera_m, angles_rad=angles_rad
-        )
+            self.config, lidar_m=lidar_m, sonar_m=sonar_m, camera_m=camera_m,
+            cone_min_m=cone_min_m, angles_rad=angles_rad,
+        )  # fmt: skip
         self.model.eval()
         with torch.inference_mode():
             y = self.forward_normalised(torch.from_numpy(x.reshape(-1, x.shape[-1])))
         out: F32 = np.clip(y.numpy(), 0.0, 1.0) * np.float32(self.config.range_max_m)
         return out.reshape(x.shape[:-1]).astype(np.float32)
+
+    def fuse(
+        self,
+        *,
+        lidar_m: npt.ArrayLike,
+        sonar_beams_m: npt.ArrayLike | None = None,
+        camera_m: npt.ArrayLike | None = None,
+        angles_rad: npt.ArrayLike | None = None,
+        fov_mask: npt.ArrayLike | None = None,
+    ) -> F32:
+        """Fused scans ``(..., B)`` from raw per-scan inputs, evaluating only ``fov_mask`` beams.
+
+        ``sonar_beams_m`` is ``(..., K, B)`` (each sonar on the beams, ``nan`` outside its cone);
+        the sonar input is their :func:`fusion.sonar.combine_beams`, ``cone_min`` is derived from
+        them. Beams outside ``fov_mask`` (``(B,)`` bool; ``None``: all) are not evaluated: there
+        only the LiDAR sees, so its valid ranges pass through (``nan`` where it has no return).
+        This is what makes the big network fast: the fusion FoV is about a quarter of the scan.
+        """
+        lidar = np.asarray(lidar_m, dtype=np.float32)
+        b = lidar.shape[-1]
+        fov = (
+            np.ones(b, dtype=bool) if fov_mask is None else np.asarray(fov_mask, dtype=bool)
+        )
+        if fov.shape != (b,):
+            raise FusionError(f"fov_mask has shape {fov.shape}, expected ({b},)")
+        uses = self.config.inputs
+        sonar = cone = None
+        if "sonar" in uses:
+            if sonar_beams_m is None:
+                sb = np.full((*lidar.shape[:-1], 1, b), np.nan, dtype=np.float32)
+            else:
+                sb = np.asarray(sonar_beams_m, dtype=np.float32)
+            sonar = _combine_last(sb)[..., fov]
+            if "cone_min" in uses:
+                cam = camera_m if "camera" in uses else None
+                cone = cone_min_ranges(sb, lidar, cam)[..., fov]
+        camera = None
+        if "camera" in uses and camera_m is not None:
+            camera = np.asarray(camera_m, dtype=np.float32)[..., fov]
+        angles = None if angles_rad is None else np.asarray(angles_rad, dtype=np.float64)[fov]
+        out = np.where(
+            (lidar > 0) & np.isfinite(lidar) & (lidar <= self.config.range_max_m), lidar, np.nan
+        ).astype(np.float32)
+        if fov.any():
+            out[..., fov] = self.predict(
+                lidar_m=lidar[..., fov], sonar_m=sonar, camera_m=camera, cone_min_m=cone,
+                angles_rad=angles,
+            )  # fmt: skip
+        return out
 
     def forward_normalised(self, x: torch.Tensor) -> torch.Tensor:
         y: torch.Tensor = self.model(x)[:, 0]
@@ -450,6 +556,8 @@ def train(
     config.validate()
     if len(dataset) == 0:
         raise ModelError("the training set is empty")
+    if "cone_min" in config.inputs and dataset.cone_min_m is None:
+        raise ModelError("this network takes cone_min: build the dataset with cone_min_m")
     prev_threads = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(threads)
@@ -459,6 +567,7 @@ def train(
             lidar_m=dataset.lidar_m,
             sonar_m=dataset.sonar_m,
             camera_m=dataset.camera_m,
+            cone_min_m=dataset.cone_min_m,
             angles_rad=dataset.angle_rad,
         )
         y_all = target_from_truth(dataset.truth_m, config.range_max_m)
@@ -537,6 +646,9 @@ class ScanNNParams:
     """Expected network inputs (checked at load); ``None`` accepts the saved ones."""
     sonar_left: SonarMount = DEFAULT_SONAR_LEFT
     sonar_right: SonarMount = DEFAULT_SONAR_RIGHT
+    fov_rad: tuple[float, float] | None = None
+    """Evaluate the network only on these beams (``(lo, hi)`` in the scan frame, e.g. the fusion
+    FoV); the LiDAR passes through elsewhere. ``None``: every beam."""
 
 
 class ScanNNModule:
@@ -570,26 +682,28 @@ class ScanNNModule:
         if lidar is None:
             return {}
         scan = as_scan(lidar, frame.stamp_ns)
-        sonar = None
+        sonar_beams = None
         if "sonar" in self.model.config.inputs:
-            per = sonar_beams_for_scan(
-                scan,
-                [frame.get("sonar_left"), frame.get("sonar_right")],
-                [self.params.sonar_left, self.params.sonar_right],
-                frame,
+            sonar_beams = np.stack(
+                sonar_beams_for_scan(
+                    scan,
+                    [frame.get("sonar_left"), frame.get("sonar_right")],
+                    [self.params.sonar_left, self.params.sonar_right],
+                    frame,
+                )
             )
-            sonar = combine_beams(per)
         camera = None
         if "camera" in self.model.config.inputs and frame.get("camera") is not None:
             camera = as_scan(frame.get("camera")).ranges_m
             if camera.shape != scan.ranges_m.shape:
                 n_cam, n_lidar = camera.shape[0], scan.ranges_m.shape[0]
                 raise FusionError(f"{self.name}: camera has {n_cam} beams, LiDAR {n_lidar}")
-        fused = self.model.predict(
+        fused = self.model.fuse(
             lidar_m=scan.ranges_m,
-            sonar_m=sonar,
+            sonar_beams_m=sonar_beams,
             camera_m=camera,
             angles_rad=scan.angles_rad,
+            fov_mask=beams_in_fov(scan.angles_rad, self.params.fov_rad),
         )
         return {
             "fused": Scan(

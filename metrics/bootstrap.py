@@ -5,6 +5,10 @@ reference tools' rules (sums, HOTA's weighting), so a resample costs a few addit
 frames: frames are resampled with replacement and kept in time order (repeats adjacent), ids
 are relabelled to those present, and the sequence is scored again.
 
+Sequences are the better unit where there are several: resampling frames repeats frames, which
+leaves detection scores unbiased but nudges association scores (AssA, IDF1) upwards, so frame
+intervals of those are approximate.
+
 The point estimate is the metric of the full data; ``std`` is the bootstrap standard error
 (the "± 0.02" of a paper table); ``low``/``high`` the percentile interval.
 """

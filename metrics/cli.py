@@ -155,16 +155,20 @@ def _render(
 
 
 @metrics.command("track")
+@click.option("--gt", "gt", multiple=True, help="Ground-truth file or directory (repeatable).")
+@click.option("--pred", "pred", multiple=True, help="Prediction file or directory, in order.")
 @click.option(
-    "--gt", "gt", multiple=True, required=True, help="Ground-truth file or directory (repeatable)."
-)
-@click.option(
-    "--pred",
-    "pred",
+    "--recording",
+    "recordings",
     multiple=True,
-    required=True,
-    help="Prediction file or directory, paired in order.",
+    help="Score two topics of a recording instead of files (repeatable: one sequence each).",
 )
+@click.option("--gt-topic", default=None, help="With --recording: the ground-truth topic.")
+@click.option("--pred-topic", default=None, help="With --recording: the predictions topic.")
+@click.option(
+    "--tolerance-ms", type=float, default=0.0, show_default=True,
+    help="With --recording: pair prediction and ground-truth stamps this close.",
+)  # fmt: skip
 @click.option(
     "--format", "fmt", type=click.Choice(["mot", "kitti"]), default="mot", show_default=True
 )
@@ -205,6 +209,10 @@ def _render(
 def track(
     gt: tuple[str, ...],
     pred: tuple[str, ...],
+    recordings: tuple[str, ...],
+    gt_topic: str | None,
+    pred_topic: str | None,
+    tolerance_ms: float,
     fmt: str,
     similarity: str,
     threshold: float | None,
@@ -218,18 +226,35 @@ def track(
     seed: int,
 ) -> None:
     """CLEAR MOT, IDF1 and HOTA of tracker output against ground truth."""
-    from metrics.evaluation import evaluate_benchmark, pair_inputs
+    from metrics.evaluation import evaluate_benchmark, evaluate_recording_benchmark, pair_inputs
 
-    pairs = pair_inputs(gt, pred, fmt=fmt)  # type: ignore[arg-type]
-    cls_list = [c.strip().lower() for c in classes.split(",") if c.strip()] if classes else None
-    result = evaluate_benchmark(
-        pairs,
-        fmt=fmt,  # type: ignore[arg-type]
-        similarity=similarity,
-        threshold=threshold,
-        classes=cls_list,
-        mot_benchmark=mot_benchmark,  # type: ignore[arg-type]
-    )
+    if recordings:
+        if gt or pred:
+            raise click.UsageError("give either --recording or --gt/--pred, not both")
+        if not gt_topic or not pred_topic:
+            raise click.UsageError("--recording needs --gt-topic and --pred-topic")
+        result = evaluate_recording_benchmark(
+            recordings,
+            gt_topic=gt_topic,
+            pred_topic=pred_topic,
+            similarity=similarity,
+            threshold=threshold,
+            tolerance_ns=round(tolerance_ms * 1e6),
+            per_class=per_class,
+        )
+    else:
+        if not gt or not pred:
+            raise click.UsageError("give --gt and --pred (or --recording with topics)")
+        pairs = pair_inputs(gt, pred, fmt=fmt)  # type: ignore[arg-type]
+        cls_list = [c.strip().lower() for c in classes.split(",") if c.strip()] if classes else None
+        result = evaluate_benchmark(
+            pairs,
+            fmt=fmt,  # type: ignore[arg-type]
+            similarity=similarity,
+            threshold=threshold,
+            classes=cls_list,
+            mot_benchmark=mot_benchmark,  # type: ignore[arg-type]
+        )
     ci = None
     if n_boot:
         ci = _bootstrap(result, n_resamples=n_boot, unit=bootstrap_unit, seed=seed)

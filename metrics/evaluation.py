@@ -10,7 +10,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from metrics.errors import MetricsError
-from metrics.tracking import SequenceData, TrackingResult, combine_results, evaluate_sequence
+from metrics.tracking import (
+    SequenceData,
+    TrackingResult,
+    combine_results,
+    evaluate_sequence,
+    sequence_from_frames,
+)
 
 if TYPE_CHECKING:
     from metrics.detection import DetectionFrame, DetectionResult
@@ -21,6 +27,7 @@ __all__ = [
     "SequencePair",
     "evaluate_benchmark",
     "evaluate_detection_benchmark",
+    "evaluate_recording_benchmark",
     "pair_inputs",
     "pair_object_dirs",
 ]
@@ -176,6 +183,47 @@ def evaluate_benchmark(
             out[cls] = ClassResult(sequences=kseqs, combined=combine_results(kseqs), data=kdata)
     else:
         raise MetricsError(f"unknown format {fmt!r}")
+    return BenchmarkResult(
+        classes=out,
+        similarity=similarity,
+        threshold=match_m if similarity == "center" else core_thr,
+    )
+
+
+def evaluate_recording_benchmark(
+    paths: Sequence[str | Path],
+    *,
+    gt_topic: str,
+    pred_topic: str,
+    similarity: str = "iou2d",
+    threshold: float | None = None,
+    tolerance_ns: int = 0,
+    per_class: bool = False,
+) -> BenchmarkResult:
+    """Each recording is a sequence; its ground truth and predictions are two of its topics."""
+    from metrics.topics import recording_sequences
+
+    core_thr = 0.5 if similarity == "center" or threshold is None else threshold
+    match_m = (2.0 if threshold is None else threshold) if similarity == "center" else 2.0
+    names = [Path(p).stem or Path(p).name for p in paths]
+    if len(set(names)) != len(names):
+        names = [f"{n}#{k + 1}" for k, n in enumerate(names)]
+    per_rec = {
+        name: recording_sequences(
+            path, gt_topic=gt_topic, pred_topic=pred_topic, similarity=similarity,
+            match_distance_m=match_m, tolerance_ns=tolerance_ns, per_class=per_class,
+        )
+        for name, path in zip(names, paths, strict=True)
+    }  # fmt: skip
+    class_names = sorted({c for seqs in per_rec.values() for c in seqs})
+    out: dict[str, ClassResult] = {}
+    for cls in class_names:
+        data = {
+            name: seqs.get(cls) or sequence_from_frames(gt_ids=[], pred_ids=[], similarity=[])
+            for name, seqs in per_rec.items()
+        }
+        res = {k: evaluate_sequence(d, threshold=core_thr) for k, d in data.items()}
+        out[cls] = ClassResult(sequences=res, combined=combine_results(res), data=data)
     return BenchmarkResult(
         classes=out,
         similarity=similarity,

@@ -10,7 +10,8 @@ Preprocessing, per evaluated class (car or pedestrian): gt of the class and its 
 (van for car, person-sitting for pedestrian) are matched to predictions of the class; predictions
 matched to a distractor, truncated (> 0) or occluded (> 2) gt are removed; unmatched predictions
 lower than 25 px or more than half inside a DontCare region are removed; then only the class's
-unoccluded, untruncated gt is kept.
+unoccluded, untruncated gt is kept. As in TrackEval, rows with a negative track id (other than
+DontCare regions) take no part in tracking evaluation.
 """
 
 from __future__ import annotations

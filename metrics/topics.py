@@ -31,6 +31,8 @@ __all__ = [
     "frame_from_message",
     "frame_from_product",
     "frames_from_messages",
+    "read_recording_frames",
+    "recording_sequences",
     "sequence_from_object_frames",
 ]
 
@@ -334,6 +336,46 @@ def detection_frames(
     ]
 
 
+def read_recording_frames(
+    path: str | Path | Sequence[str | Path], *, gt_topic: str, pred_topic: str
+) -> tuple[list[ObjectFrame], list[ObjectFrame]]:
+    """The ground-truth and prediction frames of two topics of a recording."""
+    from replay import open_recording
+
+    gt_frames: list[ObjectFrame] = []
+    pred_frames: list[ObjectFrame] = []
+    with open_recording(path) as rec:
+        for msg in rec.messages([gt_topic, pred_topic]):
+            (gt_frames if msg.topic == gt_topic else pred_frames).append(frame_from_message(msg))
+    if not gt_frames:
+        raise MetricsError(f"{path}: no messages on the ground-truth topic {gt_topic}")
+    return gt_frames, pred_frames
+
+
+def recording_sequences(
+    path: str | Path | Sequence[str | Path],
+    *,
+    gt_topic: str,
+    pred_topic: str,
+    similarity: str = "iou2d",
+    match_distance_m: float = 2.0,
+    tolerance_ns: int = 0,
+    per_class: bool = False,
+) -> dict[str, SequenceData]:
+    """The metric core's input of a recording: key ``"all"``, or one per class."""
+    gt_frames, pred_frames = read_recording_frames(path, gt_topic=gt_topic, pred_topic=pred_topic)
+    classes: list[str | None] = [None]
+    if per_class:
+        classes = [*sorted({c for f in gt_frames + pred_frames for c in f.classes})]
+    return {
+        "all" if cls is None else cls: sequence_from_object_frames(
+            gt_frames, pred_frames, similarity=similarity, match_distance_m=match_distance_m,
+            tolerance_ns=tolerance_ns, cls=cls,
+        )
+        for cls in classes
+    }  # fmt: skip
+
+
 def evaluate_recording(
     path: str | Path | Sequence[str | Path],
     *,
@@ -344,26 +386,15 @@ def evaluate_recording(
     tolerance_ns: int = 0,
     per_class: bool = False,
 ) -> dict[str, TrackingResult]:
-    """Score ``pred_topic`` against ``gt_topic`` of a recording; key ``"all"`` or per class."""
-    from replay import open_recording
+    """Score ``pred_topic`` against ``gt_topic`` of a recording; key ``"all"`` or per class.
 
-    gt_frames: list[ObjectFrame] = []
-    pred_frames: list[ObjectFrame] = []
-    with open_recording(path) as rec:
-        for msg in rec.messages([gt_topic, pred_topic]):
-            (gt_frames if msg.topic == gt_topic else pred_frames).append(frame_from_message(msg))
-    if not gt_frames:
-        raise MetricsError(f"{path}: no messages on the ground-truth topic {gt_topic}")
+    ``threshold`` is the similarity threshold (default 0.5), or for ``center`` the match
+    distance in metres (default 2).
+    """
     core_thr = 0.5 if similarity == "center" or threshold is None else threshold
     match_m = threshold if (similarity == "center" and threshold is not None) else 2.0
-    classes: list[str | None] = [None]
-    if per_class:
-        classes = sorted({c for f in gt_frames + pred_frames for c in f.classes})  # type: ignore[assignment]
-    out = {}
-    for cls in classes:
-        seq = sequence_from_object_frames(
-            gt_frames, pred_frames, similarity=similarity, match_distance_m=match_m,
-            tolerance_ns=tolerance_ns, cls=cls,
-        )  # fmt: skip
-        out["all" if cls is None else cls] = evaluate_sequence(seq, threshold=core_thr)
-    return out
+    seqs = recording_sequences(
+        path, gt_topic=gt_topic, pred_topic=pred_topic, similarity=similarity,
+        match_distance_m=match_m, tolerance_ns=tolerance_ns, per_class=per_class,
+    )  # fmt: skip
+    return {k: evaluate_sequence(s, threshold=core_thr) for k, s in seqs.items()}

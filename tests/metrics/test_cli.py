@@ -117,7 +117,18 @@ def test_cli_module_is_import_light() -> None:
 @pytest.mark.shared
 def test_bootstrap_option(tud: Path, capsys: pytest.CaptureFixture[str]) -> None:
     gt, pred = str(tud / "gt.txt"), str(tud / "test.txt")
-    args = ["metrics", "track", "--gt", gt, "--pred", pred, "--json", "--bootstrap", "20"]
+    args = [
+        "metrics",
+        "track",
+        "--gt",
+        gt,
+        "--pred",
+        pred,
+        "--json",
+        "--bootstrap",
+        "20",
+        "--curves",
+    ]
     assert main(args) == 0
     doc = json.loads(capsys.readouterr().out)
     boot = doc["bootstrap"]
@@ -125,6 +136,9 @@ def test_bootstrap_option(tud: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert boot["HOTA"]["value"] == pytest.approx(doc["HOTA"])
     assert boot["HOTA"]["low"] <= boot["HOTA"]["high"]
     assert boot["MOTA"]["resamples"] == 20
+    curves = doc["curves"]
+    assert len(curves["alpha"]) == 19 == len(curves["HOTA"])
+    assert sum(curves["HOTA"]) / 19 == pytest.approx(doc["HOTA"], abs=1e-12)
 
 
 @pytest.mark.shared

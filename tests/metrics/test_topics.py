@@ -3,6 +3,7 @@ project's box products, and a small MCAP written in tmp_path and read with open_
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -182,7 +183,9 @@ def test_products_and_range_error() -> None:
     assert f3.ids == ("3",)
 
 
-def test_mcap_recording_is_scored_without_exporting(store: Any, tmp_path: Path) -> None:
+def test_mcap_recording_is_scored_without_exporting(
+    store: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from rosbags.typesys import get_types_from_msg
 
     from replay.sources.typestores import VISION_MSGS_ROS2
@@ -210,6 +213,12 @@ def test_mcap_recording_is_scored_without_exporting(store: Any, tmp_path: Path) 
     direct = evaluate_sequence(sc.to_sequence()).summary()
     for key in ("HOTA", "MOTA", "IDF1", "IDSW", "FP", "FN", "MOTP"):
         assert res[key] == pytest.approx(direct[key], abs=1e-9), key
+    from replay.cli import main
+
+    args = ["metrics", "track", "--recording", str(path), "--gt-topic", "/gt"]
+    assert main([*args, "--pred-topic", "/tracks", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["IDF1"] == pytest.approx(direct["IDF1"], abs=1e-9)
     per_class = evaluate_recording(path, gt_topic="/gt", pred_topic="/tracks", per_class=True)
     assert set(per_class) == {"person"}
     assert per_class["person"].summary()["HOTA"] == pytest.approx(res["HOTA"], abs=1e-12)

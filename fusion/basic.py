@@ -1,0 +1,133 @@
+"""Small general-purpose modules: a LaserScan range clipper and a frame-rate monitor."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from fusion.errors import ModuleConfigError
+from fusion.module import ModuleFrame
+from fusion.products import Product, Scalars, Scan
+
+__all__ = ["RangeClipModule", "RangeClipParams", "RateMonitorModule", "RateMonitorParams",
+           "scan_of"]
+
+
+def scan_of(value: Any) -> Scan | None:
+    """A :class:`Scan` from a Scan product or a ``sensor_msgs/LaserScan`` message."""
+    if value is None or isinstance(value, Scan):
+        return value
+    data = getattr(value, "data", value)
+    header = data.header
+    return Scan(
+        stamp_ns=int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec),
+        frame_id=str(header.frame_id).lstrip("/"),
+        angle_min_rad=float(data.angle_min),
+        angle_increment_rad=float(data.angle_increment),
+        ranges_m=np.asarray(data.ranges, dtype=np.float32),
+        range_min_m=float(data.range_min),
+        range_max_m=float(data.range_max),
+    )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RangeClipParams:
+    """Beams outside ``[min_range_m, max_range_m]`` (and the scan's own limits) become nan."""
+
+    min_range_m: float = 0.0
+    max_range_m: float = math.inf
+    use_scan_limits: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.min_range_m <= self.max_range_m:
+            raise ModuleConfigError("range_clip", "min_range_m",
+                                    "must not exceed max_range_m")
+
+
+class RangeClipModule:
+    """Clips a LaserScan: readings out of range are invalid (``nan``), as ROS specifies."""
+
+    name: ClassVar[str] = "range_clip"
+    inputs: ClassVar[tuple[str, ...]] = ("scan",)
+    outputs: ClassVar[tuple[str, ...]] = ("scan", "stats")
+    Params = RangeClipParams
+
+    def __init__(self, params: RangeClipParams | None = None) -> None:
+        self.params = params or RangeClipParams()
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def step(self, frame: ModuleFrame) -> Mapping[str, Product]:
+        scan = scan_of(frame.get("scan"))
+        if scan is None:
+            return {}
+        p = self.params
+        lo, hi = p.min_range_m, p.max_range_m
+        if p.use_scan_limits:
+            lo, hi = max(lo, scan.range_min_m), min(hi, scan.range_max_m)
+        ranges = scan.ranges_m.astype(np.float32, copy=True)
+        bad = ~((ranges >= lo) & (ranges <= hi))
+        ranges[bad] = np.nan
+        clipped = Scan(
+            stamp_ns=scan.stamp_ns, frame_id=scan.frame_id, angle_min_rad=scan.angle_min_rad,
+            angle_increment_rad=scan.angle_increment_rad, ranges_m=ranges,
+            range_min_m=lo, range_max_m=hi,
+        )
+        n = max(int(ranges.shape[0]), 1)
+        stats = Scalars(stamp_ns=scan.stamp_ns,
+                        values={"valid_fraction": float((~bad).sum()) / n})
+        return {"scan": clipped, "stats": stats}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RateMonitorParams:
+    """Rate over the last ``window`` messages; a gap is a period over ``gap_factor`` × median."""
+
+    window: int = 20
+    gap_factor: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.window < 2:
+            raise ModuleConfigError("rate_monitor", "window", "must be at least 2")
+
+
+class RateMonitorModule:
+    """The rate of its input stream (by header stamp), its period and the gaps so far."""
+
+    name: ClassVar[str] = "rate_monitor"
+    inputs: ClassVar[tuple[str, ...]] = ("input",)
+    outputs: ClassVar[tuple[str, ...]] = ("rate",)
+    Params = RateMonitorParams
+
+    def __init__(self, params: RateMonitorParams | None = None) -> None:
+        self.params = params or RateMonitorParams()
+        self.reset()
+
+    def reset(self) -> None:
+        self._stamps: deque[int] = deque(maxlen=self.params.window)
+        self._gaps = 0
+
+    def step(self, frame: ModuleFrame) -> Mapping[str, Product]:
+        msg = frame.get("input")
+        if msg is None:
+            return {}
+        stamp = int(getattr(msg, "stamp_ns", frame.stamp_ns))
+        if self._stamps and stamp <= self._stamps[-1]:
+            return {}
+        self._stamps.append(stamp)
+        if len(self._stamps) < 2:
+            return {}
+        periods = np.diff(np.asarray(self._stamps, dtype=np.int64)) / 1e9
+        median = float(np.median(periods))
+        if periods[-1] > self.params.gap_factor * median:
+            self._gaps += 1
+        rate = (len(periods)) / float(periods.sum()) if periods.sum() > 0 else math.nan
+        return {"rate": Scalars(stamp_ns=stamp, values={
+            "rate_hz": rate, "period_ms": float(periods[-1] * 1e3), "gaps": float(self._gaps),
+        })}

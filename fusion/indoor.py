@@ -1,0 +1,514 @@
+"""The indoor field run: a recording turned into per-scan aligned arrays, and the four strategies.
+
+:func:`load_indoor` reads a recording of the indoor scenario (``recordings/README.md``) once, in
+log-time order, and returns one row per ``/scan`` message (:class:`IndoorFrames`):
+
+* ``lidar_m`` — the raw LiDAR ranges (``0.0`` and anything outside ``[range_min, range_max]``
+  means no return, as the LDS-01 driver reports);
+* ``sonar_*_m`` — each sonar's reading *filtered causally* (median window + Kalman,
+  :class:`fusion.sonar.SonarFilter` with the study's defaults), the last filtered value whose
+  message was logged before the scan; ``sonar_beams_m`` spreads each onto the LiDAR's beams with
+  the mount from ``/tf_static`` (``nan`` outside the cone);
+* ``camera_m`` — the newest depth cloud logged before the scan, moved through TF into
+  ``base_scan`` *at the scan's stamp* (camera frame at the cloud's stamp → ``odom`` →
+  ``base_scan`` at the scan's stamp, so the robot's motion in between is compensated), cut to the
+  height band −8 … +3 cm around the scan plane and projected onto the beams
+  (:func:`fusion.depth.points_to_scan`);
+* ``truth_m`` — ``/ground_truth/scan`` of the same stamp;
+* ``pose_odom_xyyaw`` / ``pose_truth_xyyaw`` — the pose of ``base_scan`` in ``odom`` (TF) and in
+  ``map`` (``/ground_truth/pose`` interpolated, with the static mount);
+* ``fov_mask`` — the *fusion FoV*: the beams inside the camera's horizontal field of view
+  (|angle| ≤ 0.75 rad), which contains both sonar cones. Outside it only the LiDAR sees.
+
+The strategies (:data:`STRATEGIES`): ``lidar`` (raw), ``rule`` (:func:`fusion.rule.fuse_rule` with
+both sonars and the camera), ``lidar_sonar`` and ``lidar_camera_sonar`` (networks of
+:mod:`fusion.scan_nn`; beams outside the fusion FoV pass the LiDAR through).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from fusion.depth import beams_in_fov, points_to_scan, rotation_matrix
+from fusion.errors import FusionError
+from fusion.rule import RuleParams, fuse_rule
+from fusion.sonar import SonarFilter, SonarFilterParams, sonar_to_beams
+
+if TYPE_CHECKING:
+    from fusion.scan_nn import BeamDataset, NNConfig, TrainedModel
+
+__all__ = [
+    "FUSION_FOV_RAD",
+    "PROJECT_ROOT",
+    "SHIPPED_MODELS",
+    "SHIPPED_RECORDINGS",
+    "STRATEGIES",
+    "IndoorFrames",
+    "SonarMountInScan",
+    "beam_materials",
+    "default_recording",
+    "fuse_all",
+    "indoor_dataset",
+    "load_indoor",
+    "predict_frames",
+    "rule_scans",
+]
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+I8 = npt.NDArray[np.int8]
+Bool = npt.NDArray[np.bool_]
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_RECORDINGS = PROJECT_ROOT / "recordings"
+SHIPPED_MODELS = Path(__file__).resolve().parent / "models"
+
+FUSION_FOV_RAD = (-0.75, 0.75)
+"""The fusion FoV in ``base_scan``: the depth camera's horizontal view (87°), both sonar cones."""
+
+STRATEGIES = ("lidar", "rule", "lidar_sonar", "lidar_camera_sonar")
+
+SCAN_TOPIC = "/scan"
+TRUTH_SCAN_TOPIC = "/ground_truth/scan"
+TRUTH_POSE_TOPIC = "/ground_truth/pose"
+SONAR_TOPICS = ("/sonar/left", "/sonar/right")
+CAMERA_TOPIC = "/camera/depth/points"
+TF_TOPICS = ("/tf", "/tf_static")
+SCAN_FRAME = "base_scan"
+ODOM_FRAME = "odom"
+FOOTPRINT_FRAME = "base_footprint"
+
+CAMERA_Z_BAND_M = (-0.08, 0.03)
+CAMERA_RANGE_M = (0.1, 10.0)
+MAX_CAMERA_AGE_NS = 300_000_000
+"""A depth cloud older than this (log time) is not used for a scan."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SonarMountInScan:
+    """A sonar's position and axis in ``base_scan`` (from ``/tf_static``) and its cone width."""
+
+    frame_id: str
+    xy_m: tuple[float, float]
+    yaw_rad: float
+    fov_rad: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class IndoorFrames:
+    """One row per ``/scan``: ``S`` scans of ``B`` beams (see the module docstring)."""
+
+    source: str
+    stamps_ns: I64
+    """``(S,)`` header stamps of the scans."""
+    log_times_ns: I64
+    angle_min_rad: float
+    angle_increment_rad: float
+    range_min_m: float
+    range_max_m: float
+    lidar_m: F32
+    """``(S, B)`` raw ranges (``0.0`` = no return)."""
+    truth_m: F32
+    """``(S, B)`` ground-truth ranges (``nan`` where a scan had no truth)."""
+    sonar_raw_m: F32
+    """``(S, 2)`` last raw reading of the left and right sonar (``nan`` none yet)."""
+    sonar_filtered_m: F32
+    """``(S, 2)`` last filtered reading (``nan`` unknown, ``inf`` no obstacle)."""
+    sonar_beams_m: F32
+    """``(S, 2, B)`` each filtered reading on the LiDAR's beams (``nan`` outside its cone)."""
+    camera_m: F32
+    """``(S, B)`` the depth camera's per-beam ranges (``nan``: no point in the band)."""
+    camera_points_in_scan: tuple[F32, ...]
+    """Per scan, the band's camera points ``(N, 3)`` in ``base_scan`` (for viewing)."""
+    pose_odom_xyyaw: F64
+    """``(S, 3)`` ``base_scan`` in ``odom`` (x, y, yaw)."""
+    pose_truth_xyyaw: F64
+    """``(S, 3)`` ``base_scan`` in ``map`` from ``/ground_truth/pose`` (``nan`` without it)."""
+    sonar_mounts: tuple[SonarMountInScan, ...]
+    fov_mask: Bool
+    """``(B,)`` the fusion FoV."""
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_scans(self) -> int:
+        return int(self.lidar_m.shape[0])
+
+    @property
+    def n_beams(self) -> int:
+        return int(self.lidar_m.shape[1])
+
+    @property
+    def angles_rad(self) -> F64:
+        return self.angle_min_rad + self.angle_increment_rad * np.arange(
+            self.n_beams, dtype=np.float64
+        )
+
+    @property
+    def lidar_valid(self) -> Bool:
+        """``(S, B)``: beams with a return inside ``[range_min, range_max]``."""
+        r = self.lidar_m
+        return np.isfinite(r) & (r >= self.range_min_m) & (r <= self.range_max_m)
+
+    @property
+    def sonar_m(self) -> F32:
+        """``(S, B)`` both sonars merged per beam (the nearest finite reading, else inf/nan)."""
+        from fusion.sonar import combine_beams
+
+        return np.stack([combine_beams(list(row)) for row in self.sonar_beams_m])
+
+    def lidar_for_fusion(self) -> F32:
+        """``(S, B)`` the LiDAR with no-return beams as ``nan`` (0.0 → missing reading)."""
+        return np.where(self.lidar_valid, self.lidar_m, np.nan).astype(np.float32)
+
+    def take(self, n: int) -> IndoorFrames:
+        """The first ``n`` scans."""
+        k = max(0, min(int(n), self.n_scans))
+        return IndoorFrames(
+            source=self.source,
+            stamps_ns=self.stamps_ns[:k],
+            log_times_ns=self.log_times_ns[:k],
+            angle_min_rad=self.angle_min_rad,
+            angle_increment_rad=self.angle_increment_rad,
+            range_min_m=self.range_min_m,
+            range_max_m=self.range_max_m,
+            lidar_m=self.lidar_m[:k],
+            truth_m=self.truth_m[:k],
+            sonar_raw_m=self.sonar_raw_m[:k],
+            sonar_filtered_m=self.sonar_filtered_m[:k],
+            sonar_beams_m=self.sonar_beams_m[:k],
+            camera_m=self.camera_m[:k],
+            camera_points_in_scan=self.camera_points_in_scan[:k],
+            pose_odom_xyyaw=self.pose_odom_xyyaw[:k],
+            pose_truth_xyyaw=self.pose_truth_xyyaw[:k],
+            sonar_mounts=self.sonar_mounts,
+            fov_mask=self.fov_mask,
+            extra=self.extra,
+        )
+
+
+def default_recording(layout: str = "test") -> Path:
+    """The shipped recording of a layout (``train`` or ``test``)."""
+    if layout not in ("train", "test"):
+        raise FusionError(f"unknown layout {layout!r} (train or test)")
+    return SHIPPED_RECORDINGS / f"indoor_{layout}.mcap"
+
+
+def _yaw(rotation_xyzw: tuple[float, float, float, float]) -> float:
+    r = rotation_matrix(rotation_xyzw)
+    return math.atan2(float(r[1, 0]), float(r[0, 0]))
+
+
+def _interp_pose(
+    stamps_ns: I64, xyyaw: F64, t_ns: int, tolerance_ns: int = 100_000_000
+) -> tuple[float, float, float]:
+    if stamps_ns.size == 0:
+        return (math.nan, math.nan, math.nan)
+    i = int(np.searchsorted(stamps_ns, t_ns))
+    if i < stamps_ns.size and stamps_ns[i] == t_ns:
+        x, y, yaw = xyyaw[i]
+        return (float(x), float(y), float(yaw))
+    if i in (0, stamps_ns.size):
+        j = 0 if i == 0 else stamps_ns.size - 1
+        if abs(int(stamps_ns[j]) - t_ns) > tolerance_ns:
+            return (math.nan, math.nan, math.nan)
+        x, y, yaw = xyyaw[j]
+        return (float(x), float(y), float(yaw))
+    a = (t_ns - int(stamps_ns[i - 1])) / (int(stamps_ns[i]) - int(stamps_ns[i - 1]))
+    p0, p1 = xyyaw[i - 1], xyyaw[i]
+    dyaw = math.atan2(math.sin(p1[2] - p0[2]), math.cos(p1[2] - p0[2]))
+    return (
+        float(p0[0] + a * (p1[0] - p0[0])),
+        float(p0[1] + a * (p1[1] - p0[1])),
+        float(p0[2] + a * dyaw),
+    )
+
+
+def load_indoor(
+    path: str | Path | None = None,
+    *,
+    sonar_params: SonarFilterParams | None = None,
+    max_scans: int | None = None,
+    keep_points: bool = True,
+) -> IndoorFrames:
+    """Per-scan aligned arrays of an indoor recording (default: the shipped test recording)."""
+    from replay.errors import TransformError
+    from replay.sources.recording import open_recording
+    from replay.tf import TransformBuffer
+
+    src = Path(path) if path is not None else default_recording("test")
+    tf = TransformBuffer(cache_ns=10**13, extrapolation_tolerance_ns=60_000_000)
+    filters = [SonarFilter(sonar_params), SonarFilter(sonar_params)]
+    sonar_state = np.full((2, 2), np.nan)  # (sonar, raw/filtered)
+    sonar_frame = ["sonar_left_link", "sonar_right_link"]
+    sonar_fov = [math.radians(30.0), math.radians(30.0)]
+    scans: list[tuple[int, int, F32, F32]] = []  # stamp, log, ranges, sonar state
+    scan_geom: tuple[float, float, float, float] | None = None
+    truth: dict[int, F32] = {}
+    gt_stamps: list[int] = []
+    gt_poses: list[tuple[float, float, float]] = []
+    clouds: list[tuple[int, int, str, F32]] = []  # log, stamp, frame, xyz
+    scan_cloud: list[int] = []
+    with open_recording(src) as rec:
+        available = {t.name for t in rec.topics} if hasattr(rec, "topics") else set()
+        wanted = [SCAN_TOPIC, *SONAR_TOPICS, CAMERA_TOPIC, *TF_TOPICS, TRUTH_SCAN_TOPIC,
+                  TRUTH_POSE_TOPIC]  # fmt: skip
+        topics = [t for t in wanted if not available or t in available]
+        if SCAN_TOPIC not in topics:
+            raise FusionError(f"{src}: no {SCAN_TOPIC} topic")
+        for msg in rec.messages(topics):
+            topic = msg.topic
+            data = msg.data
+            if topic in TF_TOPICS:
+                tf.feed(msg)
+            elif topic in SONAR_TOPICS:
+                k = SONAR_TOPICS.index(topic)
+                sonar_frame[k] = str(data.header.frame_id)
+                sonar_fov[k] = float(data.field_of_view)
+                value = filters[k].update(
+                    float(data.range),
+                    msg.stamp_ns,
+                    min_range_m=float(data.min_range),
+                    max_range_m=float(data.max_range),
+                )
+                sonar_state[k] = (float(data.range), value)
+            elif topic == CAMERA_TOPIC:
+                xyz = np.asarray(data.xyz(finite_only=True), dtype=np.float32)
+                clouds.append((msg.log_time_ns, msg.stamp_ns, str(data.header.frame_id), xyz))
+            elif topic == SCAN_TOPIC:
+                if max_scans is not None and len(scans) >= max_scans:
+                    continue
+                if scan_geom is None:
+                    scan_geom = (
+                        float(data.angle_min),
+                        float(data.angle_increment),
+                        float(data.range_min),
+                        float(data.range_max),
+                    )
+                ranges = np.array(data.ranges, dtype=np.float32)
+                scans.append((msg.stamp_ns, msg.log_time_ns, ranges,
+                              sonar_state.astype(np.float32).copy()))  # fmt: skip
+                scan_cloud.append(len(clouds) - 1)
+            elif topic == TRUTH_SCAN_TOPIC:
+                truth[msg.stamp_ns] = np.array(data.ranges, dtype=np.float32)
+            elif topic == TRUTH_POSE_TOPIC:
+                p, q = data.pose.position, data.pose.orientation
+                gt_stamps.append(msg.stamp_ns)
+                gt_poses.append(
+                    (float(p.x), float(p.y), _yaw((float(q.x), float(q.y), float(q.z), float(q.w))))
+                )
+    if not scans or scan_geom is None:
+        raise FusionError(f"{src}: the recording holds no {SCAN_TOPIC} message")
+    angle_min, inc, rmin, rmax = scan_geom
+    n_beams = int(scans[0][2].shape[0])
+    angles = angle_min + inc * np.arange(n_beams, dtype=np.float64)
+    s = len(scans)
+    mounts: list[SonarMountInScan] = []
+    t0 = scans[0][0]
+    for k in range(2):
+        try:
+            pose = tf.lookup_pose(SCAN_FRAME, sonar_frame[k], t0)
+        except TransformError as err:
+            raise FusionError(f"{src}: no mount for {sonar_frame[k]!r} in TF ({err})") from err
+        axis = rotation_matrix(pose.rotation_xyzw)[:, 0]
+        mounts.append(
+            SonarMountInScan(
+                frame_id=sonar_frame[k],
+                xy_m=(float(pose.translation_m[0]), float(pose.translation_m[1])),
+                yaw_rad=math.atan2(float(axis[1]), float(axis[0])),
+                fov_rad=sonar_fov[k],
+            )
+        )
+    try:
+        foot_in_scan = tf.lookup(SCAN_FRAME, FOOTPRINT_FRAME, t0)
+    except TransformError as err:
+        raise FusionError(f"{src}: no {FOOTPRINT_FRAME} → {SCAN_FRAME} in TF ({err})") from err
+    scan_in_foot = foot_in_scan.inverse()
+    gt_t = np.asarray(gt_stamps, dtype=np.int64)
+    gt_p = np.asarray(gt_poses, dtype=np.float64).reshape(-1, 3)
+    order = np.argsort(gt_t, kind="stable")
+    gt_t, gt_p = gt_t[order], gt_p[order]
+    mx, my = scan_in_foot.translation_m[0], scan_in_foot.translation_m[1]
+
+    lidar = np.stack([sc[2] for sc in scans]).astype(np.float32)
+    truth_m = np.full((s, n_beams), np.nan, dtype=np.float32)
+    state = np.stack([sc[3] for sc in scans])
+    sonar_beams = np.full((s, 2, n_beams), np.nan, dtype=np.float32)
+    camera = np.full((s, n_beams), np.nan, dtype=np.float32)
+    points: list[F32] = []
+    pose_odom = np.full((s, 3), np.nan)
+    pose_truth = np.full((s, 3), np.nan)
+    empty = np.zeros((0, 3), dtype=np.float32)
+    for i, (stamp, log_ns, _r, st) in enumerate(scans):
+        t = truth.get(stamp)
+        if t is not None and t.shape[0] == n_beams:
+            truth_m[i] = t
+        for k, m in enumerate(mounts):
+            sonar_beams[i, k] = sonar_to_beams(
+                float(st[k, 1]), angles_rad=angles, sonar_xy_in_lidar_m=m.xy_m,
+                sonar_yaw_in_lidar_rad=m.yaw_rad, fov_rad=m.fov_rad,
+            )  # fmt: skip
+        try:
+            odom = tf.lookup(ODOM_FRAME, SCAN_FRAME, stamp)
+        except TransformError:
+            odom = None
+        if odom is not None:
+            pose_odom[i] = (odom.translation_m[0], odom.translation_m[1],
+                            _yaw(odom.rotation_xyzw))  # fmt: skip
+        fx, fy, fyaw = _interp_pose(gt_t, gt_p, stamp)
+        c, sn = math.cos(fyaw), math.sin(fyaw)
+        pose_truth[i] = (fx + c * mx - sn * my, fy + sn * mx + c * my, fyaw)
+        ci = scan_cloud[i]
+        pts_scan = empty
+        if ci >= 0 and log_ns - clouds[ci][0] <= MAX_CAMERA_AGE_NS:
+            _log, c_stamp, c_frame, xyz = clouds[ci]
+            try:
+                cam_in_odom = tf.lookup(ODOM_FRAME, c_frame, c_stamp)
+                odom_in_scan = tf.lookup(SCAN_FRAME, ODOM_FRAME, stamp)
+                moved = (odom_in_scan @ cam_in_odom).apply(xyz)
+            except TransformError:
+                moved = None
+            if moved is not None:
+                band = (moved[:, 2] >= CAMERA_Z_BAND_M[0]) & (moved[:, 2] <= CAMERA_Z_BAND_M[1])
+                pts_scan = np.asarray(moved[band], dtype=np.float32)
+                camera[i] = points_to_scan(
+                    pts_scan, angle_min_rad=angle_min, angle_increment_rad=inc,
+                    n_beams=n_beams, z_min_m=CAMERA_Z_BAND_M[0], z_max_m=CAMERA_Z_BAND_M[1],
+                    fov_rad=FUSION_FOV_RAD, range_min_m=CAMERA_RANGE_M[0],
+                    range_max_m=CAMERA_RANGE_M[1],
+                )  # fmt: skip
+        points.append(pts_scan if keep_points else empty)
+    return IndoorFrames(
+        source=str(src),
+        stamps_ns=np.array([sc[0] for sc in scans], dtype=np.int64),
+        log_times_ns=np.array([sc[1] for sc in scans], dtype=np.int64),
+        angle_min_rad=angle_min,
+        angle_increment_rad=inc,
+        range_min_m=rmin,
+        range_max_m=rmax,
+        lidar_m=lidar,
+        truth_m=truth_m,
+        sonar_raw_m=state[:, :, 0].astype(np.float32),
+        sonar_filtered_m=state[:, :, 1].astype(np.float32),
+        sonar_beams_m=sonar_beams,
+        camera_m=camera,
+        camera_points_in_scan=tuple(points),
+        pose_odom_xyyaw=pose_odom,
+        pose_truth_xyyaw=pose_truth,
+        sonar_mounts=tuple(mounts),
+        fov_mask=beams_in_fov(angles, FUSION_FOV_RAD),
+    )
+
+
+def beam_materials(frames: IndoorFrames, layout: str) -> I8:
+    """``(S, B)`` what each truth beam hits in the simulated ``layout``: the index into
+    :data:`replay.simulate.indoor.MATERIALS` (``wall, glass, low, mesh``), ``-1`` where the cast
+    from the true pose disagrees with the recorded truth by more than 2 cm (or no truth)."""
+    from replay.simulate.indoor import IndoorWorld
+
+    world = IndoorWorld.for_layout(layout)
+    out = np.full(frames.truth_m.shape, -1, dtype=np.int8)
+    angles = frames.angles_rad
+    for i in range(frames.n_scans):
+        x, y, yaw = frames.pose_truth_xyyaw[i]
+        if not math.isfinite(x):
+            continue
+        dist, seg = world.cast_hits((x, y), angles + yaw, sensor="truth")
+        ok = (seg >= 0) & (np.abs(dist - frames.truth_m[i]) <= 0.02)
+        out[i, ok] = world.materials[seg[ok]].astype(np.int8)
+    return out
+
+
+def rule_scans(frames: IndoorFrames, params: RuleParams | None = None) -> F32:
+    """``(S, B)`` the rule-based fusion of every scan (both sonars and the camera)."""
+    lidar = frames.lidar_for_fusion()
+    return np.stack(
+        [
+            fuse_rule(
+                lidar[i],
+                sonars_m=[frames.sonar_beams_m[i, 0], frames.sonar_beams_m[i, 1]],
+                camera_m=frames.camera_m[i],
+                params=params,
+            )
+            for i in range(frames.n_scans)
+        ]
+    ).astype(np.float32)
+
+
+def fuse_all(
+    frames: IndoorFrames,
+    models: Mapping[str, TrainedModel],
+    *,
+    strategies: Sequence[str] = STRATEGIES,
+) -> dict[str, F32]:
+    """``(S, B)`` fused ranges of each strategy (``models`` keyed ``lidar_sonar`` …)."""
+    out: dict[str, F32] = {}
+    for name in strategies:
+        if name == "lidar":
+            out[name] = frames.lidar_for_fusion()
+        elif name == "rule":
+            out[name] = rule_scans(frames)
+        else:
+            model = models.get(name)
+            if model is None:
+                raise FusionError(f"strategy {name!r} needs a model (have {sorted(models)})")
+            out[name] = predict_frames(model, frames)
+    return out
+
+
+def predict_frames(model: TrainedModel, frames: IndoorFrames) -> F32:
+    """``(S, B)`` the network's fused scans (evaluated in the fusion FoV, LiDAR elsewhere)."""
+    return model.fuse(
+        lidar_m=frames.lidar_m,
+        sonar_beams_m=frames.sonar_beams_m,
+        camera_m=frames.camera_m,
+        angles_rad=frames.angles_rad,
+        fov_mask=frames.fov_mask,
+    )
+
+
+def indoor_dataset(
+    frames: Sequence[IndoorFrames], config: NNConfig, *, fov_only: bool = True
+) -> BeamDataset:
+    """Training rows of several recordings (scan indices made unique across them)."""
+    from fusion.scan_nn import BeamDataset, beam_dataset, cone_min_ranges
+
+    parts: list[BeamDataset] = []
+    offset = 0
+    for f in frames:
+        cam = f.camera_m if "camera" in config.inputs else None
+        ds = beam_dataset(
+            lidar_m=f.lidar_m,
+            truth_m=f.truth_m,
+            sonar_m=f.sonar_m,
+            camera_m=f.camera_m,
+            cone_min_m=cone_min_ranges(f.sonar_beams_m, f.lidar_m, cam),
+            angles_rad=f.angles_rad,
+            mask=f.fov_mask if fov_only else None,
+        )
+        parts.append(
+            BeamDataset(
+                lidar_m=ds.lidar_m, sonar_m=ds.sonar_m, camera_m=ds.camera_m,
+                angle_rad=ds.angle_rad, truth_m=ds.truth_m, scan_index=ds.scan_index + offset,
+                cone_min_m=ds.cone_min_m,
+            )
+        )  # fmt: skip
+        offset += f.n_scans
+    if not parts:
+        raise FusionError("no recordings to build a training set from")
+
+    def cat(name: str) -> Any:
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    return BeamDataset(
+        lidar_m=cat("lidar_m"), sonar_m=cat("sonar_m"), camera_m=cat("camera_m"),
+        angle_rad=cat("angle_rad"), truth_m=cat("truth_m"), scan_index=cat("scan_index"),
+        cone_min_m=cat("cone_min_m"),
+    )  # fmt: skip

@@ -1,0 +1,71 @@
+"""``fusion-replay view``: a raw recording in Rerun (no modules)."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter
+from pathlib import Path
+
+from replay.sources import Recording
+
+__all__ = ["view_recording"]
+
+
+def view_recording(
+    rec: Recording,
+    *,
+    topics: list[str] | None = None,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    rrd_path: Path | None = None,
+    spawn: bool = False,
+    connect_url: str | None = None,
+    serve_web: bool = False,
+    progress: bool = True,
+) -> str:
+    """Log every message of ``rec`` (in log-time order); returns a one-line summary.
+
+    The ``.rrd`` is written under a temporary name and renamed when complete.
+    """
+    from tqdm import tqdm
+
+    from replay.rerun_sink import RerunSink
+
+    partial = rrd_path.with_name(rrd_path.name + ".partial") if rrd_path is not None else None
+    if rrd_path is not None:
+        rrd_path.parent.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    shown: Counter[str] = Counter()
+    skipped: Counter[str] = Counter()
+    selected = [rec.topic(t) for t in topics] if topics else list(rec.topics)
+    total = sum(t.count for t in selected)
+    sink = RerunSink(rrd_path=partial, spawn=spawn, connect_url=connect_url, serve_web=serve_web,
+                     recording_id=" + ".join(p.name for p in rec.paths))
+    try:
+        with tqdm(total=total, unit="msg", desc="view", leave=False, disable=not progress or None
+                  ) as bar:
+            for index, msg in enumerate(rec.messages(topics=topics, start=start_ns, end=end_ns)):
+                sink.set_frame(index, stamp_ns=msg.stamp_ns, log_time_ns=msg.log_time_ns)
+                if sink.log_message(msg):
+                    shown[msg.topic] += 1
+                else:
+                    skipped[msg.topic] += 1
+                bar.update(1)
+        sink.send_blueprint()
+        sink.close()
+        if partial is not None and rrd_path is not None:
+            os.replace(partial, rrd_path)
+    finally:
+        sink.close()
+        if partial is not None and partial.exists():
+            partial.unlink()
+    wall = time.perf_counter() - started
+    where = f" into {rrd_path}" if rrd_path is not None else ""
+    text = (f"logged {sum(shown.values())} messages of {len(shown)} topics{where} "
+            f"in {wall:.2f} s")
+    if skipped:
+        text += f"; not shown (no visual form): {', '.join(sorted(skipped))}"
+    if sink.serve_uri:
+        text += f"; serving at {sink.serve_uri}"
+    return text
