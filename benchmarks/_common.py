@@ -31,10 +31,15 @@ def child_peak_rss_mib(code: str) -> tuple[float, dict[str, Any]]:
     return float(doc["peak_rss_mib"]), doc
 
 
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss over fork+exec from the parent, which would
+# report the benchmark driver's own size for a small child.
 PEAK_SNIPPET = (
-    "import resource, json\n"
+    "import json\n"
     "def _peak():\n"
-    "    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024\n"
+    "    for line in open('/proc/self/status'):\n"
+    "        if line.startswith('VmHWM:'):\n"
+    "            return int(line.split()[1]) / 1024\n"
+    "    raise RuntimeError('no VmHWM in /proc/self/status')\n"
 )
 
 

@@ -118,16 +118,21 @@ class RateMonitorModule:
         if msg is None:
             return {}
         stamp = int(getattr(msg, "stamp_ns", frame.stamp_ns))
-        if self._stamps and stamp <= self._stamps[-1]:
+        stamps = self._stamps
+        if stamps and stamp <= stamps[-1]:
             return {}
-        self._stamps.append(stamp)
-        if len(self._stamps) < 2:
+        stamps.append(stamp)
+        if len(stamps) < 2:
             return {}
-        periods = np.diff(np.asarray(self._stamps, dtype=np.int64)) / 1e9
-        median = float(np.median(periods))
-        if periods[-1] > self.params.gap_factor * median:
+        # Plain Python: for a window of a few dozen stamps it is faster than numpy.
+        periods = sorted(b - a for a, b in zip(stamps, list(stamps)[1:], strict=False))
+        mid = len(periods) // 2
+        median = periods[mid] if len(periods) % 2 else (periods[mid - 1] + periods[mid]) / 2
+        last = stamps[-1] - stamps[-2]
+        if last > self.params.gap_factor * median:
             self._gaps += 1
-        rate = (len(periods)) / float(periods.sum()) if periods.sum() > 0 else math.nan
+        span_ns = stamps[-1] - stamps[0]
+        rate = (len(stamps) - 1) * 1e9 / span_ns if span_ns > 0 else math.nan
         return {"rate": Scalars(stamp_ns=stamp, values={
-            "rate_hz": rate, "period_ms": float(periods[-1] * 1e3), "gaps": float(self._gaps),
+            "rate_hz": rate, "period_ms": last / 1e6, "gaps": float(self._gaps),
         })}

@@ -17,8 +17,15 @@ log-time order, and returns one row per ``/scan`` message (:class:`IndoorFrames`
 * ``truth_m`` — ``/ground_truth/scan`` of the same stamp;
 * ``pose_odom_xyyaw`` / ``pose_truth_xyyaw`` — the pose of ``base_scan`` in ``odom`` (TF) and in
   ``map`` (``/ground_truth/pose`` interpolated, with the static mount);
-* ``fov_mask`` — the *fusion FoV*: the beams inside the camera's horizontal field of view
-  (|angle| ≤ 0.75 rad), which contains both sonar cones. Outside it only the LiDAR sees.
+* ``fov_mask`` — the *fusion FoV*: the beams whose direction lies inside a sonar cone (from the
+  mounts in ``/tf_static``: about ±25°), where every strategy has a second sensor; the headline
+  ``rmse_m`` is computed there. ``camera_fov_mask`` — the depth camera's horizontal view
+  (|angle| ≤ 0.75 rad, ±43°), a superset: the three-sensor network is evaluated there. Outside
+  them only the LiDAR sees, and every strategy passes it through.
+
+The camera scan has gaps: its 80 columns over 87° are about 1.1° apart, so some 1° beams get no
+column, and rays that reach the floor first return nothing. A beam without a point takes the
+nearest of its neighbours' ranges (±``camera_fill_beams``, default 1) — for every strategy.
 
 The strategies (:data:`STRATEGIES`): ``lidar`` (raw), ``rule`` (:func:`fusion.rule.fuse_rule` with
 both sonars and the camera), ``lidar_sonar`` and ``lidar_camera_sonar`` (networks of
@@ -52,13 +59,18 @@ __all__ = [
     "STRATEGIES",
     "IndoorFrames",
     "SonarMountInScan",
+    "TrainSpec",
     "beam_materials",
     "default_recording",
     "fuse_all",
     "indoor_dataset",
     "load_indoor",
+    "load_train_spec",
+    "network_mask",
     "predict_frames",
     "rule_scans",
+    "train_from_spec",
+    "train_spec_from_dict",
 ]
 
 F32 = npt.NDArray[np.float32]
@@ -134,7 +146,9 @@ class IndoorFrames:
     """``(S, 3)`` ``base_scan`` in ``map`` from ``/ground_truth/pose`` (``nan`` without it)."""
     sonar_mounts: tuple[SonarMountInScan, ...]
     fov_mask: Bool
-    """``(B,)`` the fusion FoV."""
+    """``(B,)`` the fusion FoV (the sonar cones)."""
+    camera_fov_mask: Bool
+    """``(B,)`` the camera's horizontal view (a superset of ``fov_mask``)."""
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -190,6 +204,7 @@ class IndoorFrames:
             pose_truth_xyyaw=self.pose_truth_xyyaw[:k],
             sonar_mounts=self.sonar_mounts,
             fov_mask=self.fov_mask,
+            camera_fov_mask=self.camera_fov_mask,
             extra=self.extra,
         )
 
@@ -237,6 +252,7 @@ def load_indoor(
     sonar_params: SonarFilterParams | None = None,
     max_scans: int | None = None,
     keep_points: bool = True,
+    camera_fill_beams: int = 1,
 ) -> IndoorFrames:
     """Per-scan aligned arrays of an indoor recording (default: the shipped test recording)."""
     from replay.errors import TransformError
@@ -346,6 +362,7 @@ def load_indoor(
     pose_odom = np.full((s, 3), np.nan)
     pose_truth = np.full((s, 3), np.nan)
     empty = np.zeros((0, 3), dtype=np.float32)
+    cam_fov = beams_in_fov(angles, FUSION_FOV_RAD)
     for i, (stamp, log_ns, _r, st) in enumerate(scans):
         t = truth.get(stamp)
         if t is not None and t.shape[0] == n_beams:
@@ -384,6 +401,8 @@ def load_indoor(
                     fov_rad=FUSION_FOV_RAD, range_min_m=CAMERA_RANGE_M[0],
                     range_max_m=CAMERA_RANGE_M[1],
                 )  # fmt: skip
+        if camera_fill_beams > 0:
+            camera[i] = np.where(cam_fov, _fill_gaps(camera[i], camera_fill_beams), np.nan)
         points.append(pts_scan if keep_points else empty)
     return IndoorFrames(
         source=str(src),
@@ -403,8 +422,34 @@ def load_indoor(
         pose_odom_xyyaw=pose_odom,
         pose_truth_xyyaw=pose_truth,
         sonar_mounts=tuple(mounts),
-        fov_mask=beams_in_fov(angles, FUSION_FOV_RAD),
+        fov_mask=_cone_directions(angles, mounts),
+        camera_fov_mask=beams_in_fov(angles, FUSION_FOV_RAD),
     )
+
+
+def _cone_directions(angles: F64, mounts: Sequence[SonarMountInScan]) -> Bool:
+    out = np.zeros(angles.shape, dtype=bool)
+    for m in mounts:
+        out |= np.isposinf(
+            sonar_to_beams(math.inf, angles_rad=angles, sonar_yaw_in_lidar_rad=m.yaw_rad,
+                           fov_rad=m.fov_rad)
+        )  # fmt: skip
+    return out
+
+
+def _fill_gaps(ranges: F32, k: int) -> F32:
+    """``nan`` beams take the nearest finite range among their ±``k`` neighbours (no wrap)."""
+    out = ranges.copy()
+    hole = np.isnan(ranges)
+    if not hole.any():
+        return out
+    pad = np.pad(ranges, k, constant_values=np.nan)
+    stack = np.stack([pad[j : j + ranges.shape[0]] for j in range(2 * k + 1)])
+    with np.errstate(invalid="ignore"):
+        near = np.where(np.isnan(stack), np.inf, stack).min(axis=0)
+    fill = hole & np.isfinite(near)
+    out[fill] = near[fill]
+    return out
 
 
 def beam_materials(frames: IndoorFrames, layout: str) -> I8:
@@ -463,14 +508,21 @@ def fuse_all(
     return out
 
 
+def network_mask(frames: IndoorFrames, config: NNConfig) -> Bool:
+    """Where a network is evaluated (and trained): the camera's view when it takes the camera,
+    else the sonar cones; the LiDAR passes through elsewhere."""
+    return frames.camera_fov_mask if "camera" in config.inputs else frames.fov_mask
+
+
 def predict_frames(model: TrainedModel, frames: IndoorFrames) -> F32:
-    """``(S, B)`` the network's fused scans (evaluated in the fusion FoV, LiDAR elsewhere)."""
+    """``(S, B)`` the network's fused scans (evaluated on :func:`network_mask`, LiDAR
+    elsewhere)."""
     return model.fuse(
         lidar_m=frames.lidar_m,
         sonar_beams_m=frames.sonar_beams_m,
         camera_m=frames.camera_m,
         angles_rad=frames.angles_rad,
-        fov_mask=frames.fov_mask,
+        fov_mask=network_mask(frames, model.config),
     )
 
 
@@ -491,7 +543,7 @@ def indoor_dataset(
             camera_m=f.camera_m,
             cone_min_m=cone_min_ranges(f.sonar_beams_m, f.lidar_m, cam),
             angles_rad=f.angles_rad,
-            mask=f.fov_mask if fov_only else None,
+            mask=network_mask(f, config) if fov_only else None,
         )
         parts.append(
             BeamDataset(
@@ -512,3 +564,126 @@ def indoor_dataset(
         angle_rad=cat("angle_rad"), truth_m=cat("truth_m"), scan_index=cat("scan_index"),
         cone_min_m=cat("cone_min_m"),
     )  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TrainSpec:
+    """A ``train scan-nn`` configuration (TOML ``[train]``, ``recordings``, ``[[simulate]]``)."""
+
+    preset: str
+    overrides: Mapping[str, Any]
+    recordings: tuple[Path, ...]
+    simulate: tuple[Mapping[str, Any], ...]
+    out: Path
+    threads: int = 2
+    source: str = "<dict>"
+
+    def config(self) -> NNConfig:
+        from fusion.scan_nn import PRESETS, NNConfig
+
+        base = PRESETS.get(self.preset)
+        if base is None:
+            raise FusionError(
+                f"{self.source}: train.preset: unknown preset {self.preset!r} "
+                f"(known: {', '.join(PRESETS)})"
+            )
+        return NNConfig.from_dict({**base.to_dict(), **dict(self.overrides)})
+
+
+def train_spec_from_dict(
+    doc: Mapping[str, Any], *, source: str = "<dict>", base_dir: Path | None = None
+) -> TrainSpec:
+    """Validate a training document; relative paths are relative to ``base_dir``."""
+    base = base_dir if base_dir is not None else Path.cwd()
+    known = {"train", "recordings", "simulate"}
+    unknown = sorted(set(doc) - known)
+    if unknown:
+        raise FusionError(f"{source}: unknown top-level keys {unknown} (known: {sorted(known)})")
+    train_doc = doc.get("train")
+    if not isinstance(train_doc, Mapping):
+        raise FusionError(f"{source}: a [train] table is required")
+    keys = {"preset", "out", "seed", "threads", "overrides"}
+    bad = sorted(set(train_doc) - keys)
+    if bad:
+        raise FusionError(f"{source}: train: unknown keys {bad} (known: {sorted(keys)})")
+    overrides = dict(train_doc.get("overrides", {}))
+    if "seed" in train_doc:
+        overrides["seed"] = int(train_doc["seed"])
+    recs = doc.get("recordings", [])
+    sims = doc.get("simulate", [])
+    if not isinstance(recs, list) or not isinstance(sims, list):
+        raise FusionError(f"{source}: recordings and simulate must be arrays")
+    if not recs and not sims:
+        raise FusionError(f"{source}: recordings: give at least one recording or [[simulate]]")
+    paths = tuple((base / str(r)).resolve() for r in recs)
+    for p in paths:
+        if not p.exists():
+            raise FusionError(f"{source}: recordings: {p} does not exist")
+    for sim in sims:
+        extra = sorted(set(sim) - {"layout", "duration_s", "seed"})
+        if extra:
+            raise FusionError(f"{source}: simulate: unknown keys {extra}")
+    if "out" not in train_doc:
+        raise FusionError(f"{source}: train.out: the model path is required")
+    spec = TrainSpec(
+        preset=str(train_doc.get("preset", "lidar-sonar")),
+        overrides=overrides,
+        recordings=paths,
+        simulate=tuple(dict(s) for s in sims),
+        out=(base / str(train_doc["out"])).resolve(),
+        threads=int(train_doc.get("threads", 2)),
+        source=source,
+    )
+    spec.config()
+    return spec
+
+
+def load_train_spec(path: str | Path) -> TrainSpec:
+    """Read a training TOML file."""
+    import tomllib
+
+    src = Path(path)
+    try:
+        doc = tomllib.loads(src.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise FusionError(f"{src}: {err}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise FusionError(f"{src}: invalid TOML ({err})") from err
+    return train_spec_from_dict(doc, source=str(src), base_dir=src.parent)
+
+
+def train_from_spec(spec: TrainSpec, *, progress: bool = False) -> TrainedModel:
+    """Load (or simulate) the recordings, train, save to ``spec.out`` (atomically)."""
+    import tempfile
+
+    from fusion.scan_nn import train
+
+    config = spec.config()
+    frames = [load_indoor(p, keep_points=False) for p in spec.recordings]
+    with tempfile.TemporaryDirectory(prefix="fusion-replay-train-") as tmp:
+        from replay.simulate.indoor import simulate_indoor
+
+        for k, sim in enumerate(spec.simulate):
+            out = Path(tmp) / f"sim{k}.mcap"
+            simulate_indoor(
+                layout=str(sim.get("layout", "train")),
+                duration_s=float(sim.get("duration_s", 60.0)),
+                seed=int(sim.get("seed", 0)),
+                out=out,
+            )
+            frames.append(load_indoor(out, keep_points=False))
+    for f in frames:
+        if np.isnan(f.truth_m).all():
+            raise FusionError(f"{f.source}: no /ground_truth/scan to train on")
+    model = train(indoor_dataset(frames, config), config, progress=progress, threads=spec.threads)
+    model.meta = {
+        "preset": spec.preset,
+        "recordings": [Path(p).name for p in spec.recordings],
+        "simulate": [
+            f"{s.get('layout', 'train')}:{s.get('duration_s', 60.0)}s:seed{s.get('seed', 0)}"
+            for s in spec.simulate
+        ],
+        "seed": config.seed,
+    }
+    model.save(spec.out)
+    return model

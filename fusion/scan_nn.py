@@ -149,9 +149,10 @@ PRESETS: Mapping[str, NNConfig] = {
     "study-lidar-camera-sonar": NNConfig(
         inputs=("lidar", "camera", "sonar"), hidden=(80,) * 50, epochs=150, lr=1e-3, batch_size=256
     ),
-    # Our defaults: shallower, residual on the LiDAR, cosine decay, best-validation checkpoint.
+    # Our defaults: the cone_min input, shallower, residual on the LiDAR, cosine decay,
+    # best-validation checkpoint.
     "lidar-sonar": NNConfig(
-        inputs=("lidar", "sonar"),
+        inputs=("lidar", "sonar", "cone_min"),
         hidden=(64, 64, 64),
         epochs=40,
         lr=3e-3,
@@ -161,7 +162,7 @@ PRESETS: Mapping[str, NNConfig] = {
         keep_best=True,
     ),
     "lidar-camera-sonar": NNConfig(
-        inputs=("lidar", "camera", "sonar"),
+        inputs=("lidar", "camera", "sonar", "cone_min"),
         hidden=(96, 96, 96, 96),
         epochs=40,
         lr=3e-3,
@@ -383,6 +384,8 @@ class TrainedModel:
     config: NNConfig
     model: Any
     history: dict[str, list[float]] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    """Free-form provenance saved with the model (preset, recordings, seed); strings and numbers."""
 
     @property
     def features(self) -> tuple[str, ...]:
@@ -491,9 +494,12 @@ class TrainedModel:
             "features": list(self.features),
             "normalisation": {"range_max_m": self.config.range_max_m},
             "history": {k: list(v) for k, v in self.history.items()},
+            "meta": dict(self.meta),
             "state_dict": self.model.state_dict(),
         }
-        torch.save(blob, out)
+        partial = out.with_name(out.name + ".partial")
+        torch.save(blob, partial)
+        partial.replace(out)
         return out
 
     @classmethod
@@ -536,7 +542,11 @@ class TrainedModel:
             raise ModelError(f"{src}: weights do not fit the saved config ({err})") from err
         model.eval()
         history = {str(k): [float(x) for x in v] for k, v in blob.get("history", {}).items()}
-        return cls(config=config, model=model, history=history)
+        meta = blob.get("meta", {})
+        return cls(
+            config=config, model=model, history=history,
+            meta=dict(meta) if isinstance(meta, dict) else {},
+        )  # fmt: skip
 
 
 def train(

@@ -46,6 +46,7 @@ emitted so far (one ``(stamp, occurrence)`` pair per frame).
 from __future__ import annotations
 
 import heapq
+from array import array
 from bisect import bisect_left
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -694,8 +695,11 @@ class Scheduler:
         self._driver_index = names.index(driver)
         self._counters = _Counters(len(streams))
         self._frames_emitted = 0
-        self._ticks: list[_Key] = []
-        self._linked: list[bool] = []
+        # The step-back index, compact (18 bytes a frame) so that it stays small next to the
+        # sync window even over a long recording: stamps, occurrences, "previous is known".
+        self._tick_stamps = array("q")
+        self._tick_occ = array("L")
+        self._linked = bytearray()
         self._live: Iterator[tuple[Frame, _Key]] | None = None
         self._cursor: _Key | None = None
         self._seek_key: _Key | None = None
@@ -708,7 +712,7 @@ class Scheduler:
     @property
     def known_ticks_ns(self) -> tuple[int, ...]:
         """Stamps of every frame emitted so far, in order (the step-back index)."""
-        return tuple(k[0] for k in self._ticks)
+        return tuple(self._tick_stamps)
 
     def frames(self) -> Iterator[Frame]:
         """Frames from the current position to the end of the recording."""
@@ -823,24 +827,35 @@ class Scheduler:
             self._frames_emitted += 1
             yield Frame(index=index, stamp_ns=stamp, messages=MappingProxyType(messages)), key
 
+    def _tick_pos(self, key: _Key) -> int:
+        """Where ``key`` is (or would go) in the tick index."""
+        stamps, occ = self._tick_stamps, self._tick_occ
+        pos = bisect_left(stamps, key[0])
+        while pos < len(stamps) and stamps[pos] == key[0] and occ[pos] < key[1]:
+            pos += 1
+        return pos
+
+    def _tick_at(self, pos: int) -> _Key:
+        return (self._tick_stamps[pos], self._tick_occ[pos])
+
     def _record_tick(self, key: _Key, prev: _Key | None, *, first_of_recording: bool) -> int:
-        ticks, linked = self._ticks, self._linked
-        pos = bisect_left(ticks, key)
-        if pos == len(ticks) or ticks[pos] != key:
-            ticks.insert(pos, key)
-            linked.insert(pos, False)
+        stamps, linked = self._tick_stamps, self._linked
+        pos = self._tick_pos(key)
+        if pos == len(stamps) or self._tick_at(pos) != key:
+            stamps.insert(pos, key[0])
+            self._tick_occ.insert(pos, key[1])
+            linked.insert(pos, 0)
         if prev is not None:
-            if pos > 0 and ticks[pos - 1] == prev:
-                linked[pos] = True
+            if pos > 0 and self._tick_at(pos - 1) == prev:
+                linked[pos] = 1
         elif first_of_recording and pos == 0:
-            linked[pos] = True
+            linked[pos] = 1
         return pos
 
     def _previous_key(self, key: _Key) -> _Key | None:
-        ticks, linked = self._ticks, self._linked
-        pos = bisect_left(ticks, key)
-        if pos < len(ticks) and ticks[pos] == key and linked[pos]:
-            return ticks[pos - 1] if pos > 0 else None
+        pos = self._tick_pos(key)
+        if pos < len(self._tick_stamps) and self._tick_at(pos) == key and self._linked[pos]:
+            return self._tick_at(pos - 1) if pos > 0 else None
         return self._search_previous(key)
 
     def _search_previous(self, key: _Key) -> _Key | None:

@@ -36,6 +36,8 @@ MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_DATA_END = 7, 8, 11, 15
 
+_DROP_EVERY = 64 << 20
+"""A sequential scan drops the map's pages every this many bytes (see ``_drop_pages``)."""
 _REC = struct.Struct("<BQ")
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
@@ -207,6 +209,7 @@ class McapBackend:
         self._indexed = True
         self._chunks.sort(key=lambda c: (c.start_ns, c.offset))
         self._index_times(stats_counts)
+        self._drop_pages()
         return True
 
     def _parse_chunk_index(self, pos: int) -> _ChunkIdx:
@@ -236,18 +239,22 @@ class McapBackend:
 
     def _index_times(self, stats_counts: dict[int, int] | None) -> None:
         """Per-channel counts and first/last log times from the message index records."""
-        buf = self._buf
         have_index = all(c.index_length > 0 or not c.index_offsets for c in self._chunks)
         if have_index and any(c.index_offsets for c in self._chunks):
             for chunk in self._chunks:
+                if not chunk.index_offsets:
+                    continue
+                # A chunk's message indexes follow it: one pread for all of them.
+                base = min(chunk.index_offsets.values())
+                block = self._pread(base, chunk.offset + chunk.length + chunk.index_length - base)
                 for cid, off in chunk.index_offsets.items():
-                    op, _length = _REC.unpack_from(buf, off)
+                    at = off - base
+                    op, _length = _REC.unpack_from(block, at)
                     if op != OP_MESSAGE_INDEX:
                         raise _TruncatedError(off)
-                    (nbytes,) = _U32.unpack_from(buf, off + 9 + 2)
-                    entries = np.frombuffer(
-                        buf, dtype="<u8", count=nbytes // 8, offset=off + 9 + 6
-                    )
+                    (nbytes,) = _U32.unpack_from(block, at + 9 + 2)
+                    entries = np.frombuffer(block, dtype="<u8", count=nbytes // 8,
+                                            offset=at + 9 + 6)
                     times = entries[0::2]
                     channel = self._channels.get(cid)
                     if channel is None or times.size == 0:
@@ -306,29 +313,38 @@ class McapBackend:
     def salvage(self) -> SalvageReport | None:
         return self._salvage
 
-    def _chunk_content(self, offset: int) -> tuple[memoryview, int, int]:
-        """Decompressed records of the chunk record at ``offset``: (buffer, start, end)."""
-        buf = self._buf
-        op, length = _REC.unpack_from(buf, offset)
-        if op != OP_CHUNK or offset + 9 + length > len(buf):
+    def _pread(self, offset: int, size: int) -> bytes:
+        """``size`` bytes at ``offset``, read with pread (no page of the map is touched)."""
+        data = os.pread(self._file.fileno(), size, offset)
+        if len(data) != size:
             raise _TruncatedError(offset)
-        return self._decompress(offset + 9, offset + 9 + length, offset)
+        return data
 
-    def _decompress(self, pos: int, stop: int, offset: int) -> tuple[memoryview, int, int]:
-        buf = self._buf
+    def _chunk_content(self, offset: int) -> tuple[memoryview, int, int]:
+        """Decompressed records of the chunk record at ``offset``: (buffer, start, end).
+
+        The record is read with pread, not through the map: no page faults in the hot loop,
+        and the messages' views keep only their own chunk alive.
+        """
+        op, length = _REC.unpack_from(self._pread(offset, 9))
+        if op != OP_CHUNK:
+            raise _TruncatedError(offset)
+        record = memoryview(self._pread(offset + 9, length))
+        return self._decompress(record, 0, length, offset)
+
+    def _decompress(
+        self, buf: memoryview, pos: int, stop: int, offset: int
+    ) -> tuple[memoryview, int, int]:
+        """Decompress the chunk record whose content is ``buf[pos:stop]`` (file ``offset``)."""
         _start, _end, usize, crc = _CHUNK.unpack_from(buf, pos)
         compression, pos = _string(buf, pos + _CHUNK.size)
         (nbytes,) = _U64.unpack_from(buf, pos)
         pos += 8
         if pos + nbytes > stop:
             raise _TruncatedError(offset)
-        # Chunk bodies are read with pread, not through the map: no page faults in the hot
-        # loop, and the messages' views keep only their own chunk alive.
-        data = os.pread(self._file.fileno(), nbytes, pos)
-        if len(data) != nbytes:
-            raise _TruncatedError(offset)
+        data = buf[pos : pos + nbytes]
         if compression == "":
-            out: memoryview = memoryview(data)
+            out: memoryview = data
         elif compression == "zstd":
             import zstandard
 
@@ -506,7 +522,7 @@ class McapBackend:
                 break
             if op == OP_CHUNK:
                 try:
-                    data, s0, e0 = self._decompress(pos + 9, stop, pos)
+                    data, s0, e0 = self._decompress(buf, pos + 9, stop, pos)
                     for cop, s, e in _records(data, s0, e0):
                         handle(cop, data, s, e)
                 except (RecordingError, _TruncatedError) as err:
@@ -515,6 +531,8 @@ class McapBackend:
                     self._damaged(pos, stop - pos, str(err), record=count_only)
             else:
                 handle(op, buf, pos + 9, stop)
+            if pos // _DROP_EVERY != stop // _DROP_EVERY:
+                self._drop_pages()
             pos = stop
             if pending and not count_only:
                 pending.sort()
@@ -525,6 +543,13 @@ class McapBackend:
                     elif report is not None:
                         report.skipped_records += 1
                 pending.clear()
+
+    def _drop_pages(self) -> None:
+        """Drop the map's pages from this process's resident set (the summary and message
+        indexes touch a page per chunk). The map is read-only and file-backed: anything read
+        later faults back in from the page cache, so this only keeps memory flat."""
+        if len(self._map):
+            self._map.madvise(mmap.MADV_DONTNEED)
 
     def _damaged(self, offset: int, nbytes: int, reason: str, *, record: bool) -> None:
         if not self._salvage_mode or self._salvage is None:

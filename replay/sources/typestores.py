@@ -12,7 +12,14 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
 
-__all__ = ["VISION_MSGS_ROS1", "VISION_MSGS_ROS2", "ros1_typestore", "ros2_typestore"]
+__all__ = [
+    "VISION_MSGS_ROS1",
+    "VISION_MSGS_ROS2",
+    "new_ros1_typestore",
+    "new_ros2_typestore",
+    "ros1_typestore",
+    "ros2_typestore",
+]
 
 # vision_msgs 4.x (ROS2 Humble and later).
 VISION_MSGS_ROS2: dict[str, str] = {
@@ -81,13 +88,23 @@ def _with(store_name: str, extra: dict[str, str]) -> Typestore:
     return store
 
 
+def new_ros2_typestore() -> Typestore:
+    """A fresh store (safe to register more types in): ROS2 Humble plus vision_msgs 4.x."""
+    return _with("ROS2_HUMBLE", VISION_MSGS_ROS2)
+
+
+def new_ros1_typestore() -> Typestore:
+    """A fresh store: ROS1 Noetic plus tf2_msgs/TFMessage and vision_msgs 0.0.x."""
+    return _with("ROS1_NOETIC", VISION_MSGS_ROS1)
+
+
 @cache
 def ros2_typestore() -> Typestore:
-    """ROS2 Humble types plus vision_msgs 4.x."""
-    return _with("ROS2_HUMBLE", VISION_MSGS_ROS2)
+    """The shared (read-only by convention) ROS2 store of :func:`new_ros2_typestore`."""
+    return new_ros2_typestore()
 
 
 @cache
 def ros1_typestore() -> Typestore:
-    """ROS1 Noetic types plus vision_msgs 0.0.x."""
-    return _with("ROS1_NOETIC", VISION_MSGS_ROS1)
+    """The shared (read-only by convention) ROS1 store of :func:`new_ros1_typestore`."""
+    return new_ros1_typestore()

@@ -439,7 +439,42 @@ def _imu(buf: Buffer, cdr: bool) -> ImuView:
     )
 
 
+_STR_LEN = struct.Struct("<I")
+_POSE7 = struct.Struct("<7d")
+_TWIST6 = struct.Struct("<6d")
+_F8LE = _DTYPES["<f8"]
+
+
 def _odometry(buf: Buffer, cdr: bool) -> OdometryView:
+    if cdr and buf[1] == 1:
+        # Little-endian CDR fast path: two struct calls and two array views.
+        sec, nanosec, n = _CDR_HEAD.unpack_from(buf, 4)
+        pos = 16 + n
+        frame_id = bytes(buf[16 : pos - 1]).decode() if n else ""
+        pos += -pos % 4
+        (m,) = _STR_LEN.unpack_from(buf, pos)
+        child = bytes(buf[pos + 4 : pos + 3 + m]).decode() if m else ""
+        pos += 4 + m
+        pos += -(pos - 4) % 8
+        px, py, pz, qx, qy, qz, qw = _POSE7.unpack_from(buf, pos)
+        pose_cov = np.frombuffer(buf, _F8LE, 36, pos + 56)
+        pos += 56 + 288
+        lx, ly, lz, ax, ay, az = _TWIST6.unpack_from(buf, pos)
+        twist_cov = np.frombuffer(buf, _F8LE, 36, pos + 48)
+        return _tnew(OdometryView, (
+            _tnew(HeaderView, (_tnew(TimeView, (sec, nanosec)), frame_id, None)),
+            child,
+            _tnew(PoseWithCovarianceView, (
+                _tnew(PoseView, (_tnew(Vector3View, (px, py, pz)),
+                                 _tnew(QuaternionView, (qx, qy, qz, qw)))),
+                pose_cov,
+            )),
+            _tnew(TwistWithCovarianceView, (
+                _tnew(TwistView, (_tnew(Vector3View, (lx, ly, lz)),
+                                  _tnew(Vector3View, (ax, ay, az)))),
+                twist_cov,
+            )),
+        ))
     c = _Cursor(buf, cdr=cdr)
     header = c.header()
     child = c.string()

@@ -76,20 +76,11 @@ class RecordingWriter(Protocol):
 
 
 def _typestore(profile: Profile) -> Any:
-    """A fresh typestore; the ROS1 one gains ``tf2_msgs/msg/TFMessage`` (Noetic's store lacks it,
-    and its generated md5 equals ROS1's ``94810edda583a504dfda3829e70d7eec``)."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    """A fresh typestore with the project's extra types (vision_msgs; ROS1 also
+    ``tf2_msgs/msg/TFMessage``, whose generated md5 equals ROS1's ``94810edda583…``)."""
+    from replay.sources.typestores import new_ros1_typestore, new_ros2_typestore
 
-    if profile == "ros2":
-        return get_typestore(Stores.ROS2_HUMBLE)
-    store = get_typestore(Stores.ROS1_NOETIC)
-    if "tf2_msgs/msg/TFMessage" not in store.types:
-        store.register(
-            get_types_from_msg(
-                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
-            )
-        )
-    return store
+    return new_ros2_typestore() if profile == "ros2" else new_ros1_typestore()
 
 
 def _prepare(path: str | os.PathLike[str], *, overwrite: bool) -> tuple[Path, Path]:

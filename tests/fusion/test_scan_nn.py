@@ -9,7 +9,6 @@ import pytest
 from fusion.errors import ModelError
 from fusion.module import ModuleFrame
 from fusion.products import RangeReading, Scan
-from fusion.rule import RuleParams, SonarMount, fuse_rule
 from fusion.scan_nn import (
     PRESETS,
     NNConfig,
@@ -161,45 +160,8 @@ def nn_rmse(pred: np.ndarray, d: dict[str, np.ndarray], mask: np.ndarray) -> flo
     return range_errors(pred, d["truth"], mask=mask).rmse_m
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(
-    reason="per-beam network (the study's design) does not yet beat the cone-context rule on this "
-    "synthetic layout (nn 0.039 m vs rule 0.027 m); to be re-checked on recordings/indoor_test",
-    strict=False,
-)
-def test_network_beats_rule_baseline_on_test_layout() -> None:
-    train_d, test_d = layout(240, seed=10), layout(60, seed=11)
-    fov = CAM_FOV
-    cfg = NNConfig(
-        inputs=("lidar", "camera", "sonar"), hidden=(48, 48, 48), epochs=40, batch_size=512,
-        lr=3e-3, residual=True, lr_schedule="cosine", keep_best=True, seed=0,
-    )  # fmt: skip
-    ds = beam_dataset(
-        lidar_m=train_d["lidar"], sonar_m=train_d["sonar"], camera_m=train_d["camera"],
-        truth_m=train_d["truth"], mask=fov | (np.arange(B) % 12 == 0),
-    )  # fmt: skip
-    model = train(ds, cfg, threads=2)
-    pred = model.predict(
-        lidar_m=test_d["lidar"], sonar_m=test_d["sonar"], camera_m=test_d["camera"]
-    )
-    params = RuleParams(sonar_left=SonarMount())
-    rule = np.stack(
-        [
-            fuse_rule(d_l, sonars_m=[d_s], camera_m=d_c, params=params)
-            for d_l, d_s, d_c in zip(
-                test_d["lidar"], test_d["sonar"], test_d["camera"], strict=True
-            )
-        ]
-    )
-    print(f"nn {nn_rmse(pred, test_d, fov):.4f} rule {nn_rmse(rule, test_d, fov):.4f}")
-    nn_err = range_errors(pred, test_d["truth"], mask=fov)
-    rule_err = range_errors(rule, test_d["truth"], mask=fov)
-    lidar_err = range_errors(test_d["lidar"], test_d["truth"], mask=fov)
-    assert nn_err.rmse_m < rule_err.rmse_m < lidar_err.rmse_m
-    assert nn_err.rmse_m < 0.25 * lidar_err.rmse_m
-    # outside the fusion FoV the network passes the LiDAR through
-    out_err = range_errors(pred, test_d["truth"], mask=~fov)
-    assert out_err.rmse_m < 0.03
+# The network-beats-rule check runs on the shipped recordings of the real test layout:
+# tests/fusion/test_indoor.py::test_shipped_networks_beat_the_rule_on_the_test_layout
 
 
 def test_presets() -> None:
