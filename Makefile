@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 install: $(STAMP)
 
 demo: install
-	$(BIN)/fusion-replay info recordings/indoor_test.mcap
+	$(BIN)/fusion-replay demo --out out/demo
 
 lint: install
 	$(BIN)/ruff check replay fusion metrics tests benchmarks examples

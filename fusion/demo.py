@@ -269,8 +269,9 @@ def run_demo(
                     frame_index=i, stamp_ns=stamp)  # fmt: skip
                 log("truth/scan", _scan(frames, i, frames.truth_m[i]), frame_index=i,
                     stamp_ns=stamp)  # fmt: skip
-                log("camera/points", Points(stamp_ns=stamp, frame_id="base_scan",
-                    points=frames.camera_points_in_scan[i]), frame_index=i, stamp_ns=stamp)  # fmt: skip
+                cam_pts = Points(stamp_ns=stamp, frame_id="base_scan",
+                                 points=frames.camera_points_in_scan[i])  # fmt: skip
+                log("camera/points", cam_pts, frame_index=i, stamp_ns=stamp)
                 log("camera/scan", _scan(frames, i, frames.camera_m[i]), frame_index=i,
                     stamp_ns=stamp)  # fmt: skip
                 for k, side in enumerate(("left", "right")):

@@ -54,4 +54,4 @@ def test_demo_without_rrd_and_bad_recording(tmp_path: Path) -> None:
     with pytest.raises(FusionError, match="no such recording"):
         run_demo(tmp_path / "x", recording=tmp_path / "absent.mcap", rrd=False)
     assert not (tmp_path / "x" / "metrics.json").exists()
-    assert not [p for p in (tmp_path / "x").iterdir()]
+    assert not list((tmp_path / "x").iterdir())

@@ -52,6 +52,7 @@ def test_extraction_shapes_masks_and_glass(test_frames) -> None:  # type: ignore
     # glass beams are where the LiDAR misses (sees the wall behind, or nothing); walls it sees
     lidar = np.where(f.lidar_valid, f.lidar_m, np.inf)
     assert np.mean(lidar[glass] > f.truth_m[glass] + 0.3) > 0.95
+    wall &= f.truth_m < 3.3  # beyond range_max the LDS reports no return
     assert np.mean(np.abs(lidar[wall] - f.truth_m[wall]) < 0.1) > 0.9
     # the camera sees the low boxes the scan plane misses
     low = (mat == 2) & f.camera_fov_mask
