@@ -21,6 +21,8 @@ import numpy.typing as npt
 
 __all__ = [
     "CompressedImageView",
+    "Detection2DArrayView",
+    "Detection3DArrayView",
     "HeaderView",
     "ImageView",
     "ImuView",
@@ -249,11 +251,91 @@ class TFMessageView(NamedTuple):
     transforms: tuple[TransformStampedView, ...]
 
 
+class ObjectHypothesisView(NamedTuple):
+    class_id: str
+    score: float
+
+
+class ObjectHypothesisWithPoseView(NamedTuple):
+    hypothesis: ObjectHypothesisView
+    pose: PoseWithCovarianceView
+
+
+class Point2DView(NamedTuple):
+    x: float
+    y: float
+
+
+class Pose2DView(NamedTuple):
+    position: Point2DView
+    theta: float
+
+
+class BoundingBox2DView(NamedTuple):
+    center: Pose2DView
+    size_x: float
+    size_y: float
+
+
+class BoundingBox3DView(NamedTuple):
+    center: PoseView
+    size: Vector3View
+
+
+class Detection2DView(NamedTuple):
+    header: HeaderView
+    results: tuple[ObjectHypothesisWithPoseView, ...]
+    bbox: BoundingBox2DView
+    id: str
+
+
+class Detection3DView(NamedTuple):
+    header: HeaderView
+    results: tuple[ObjectHypothesisWithPoseView, ...]
+    bbox: BoundingBox3DView
+    id: str
+
+
+class Detection2DArrayView(NamedTuple):
+    """vision_msgs 4.x ``Detection2DArray``, with array accessors for scoring."""
+
+    header: HeaderView
+    detections: tuple[Detection2DView, ...]
+
+    def boxes_xyxy(self) -> F64:
+        """``(N, 4)`` pixel boxes ``x1, y1, x2, y2`` from centre and size."""
+        out = np.zeros((len(self.detections), 4), dtype=np.float64)
+        for i, d in enumerate(self.detections):
+            cx, cy = d.bbox.center.position.x, d.bbox.center.position.y
+            hx, hy = d.bbox.size_x / 2, d.bbox.size_y / 2
+            out[i] = (cx - hx, cy - hy, cx + hx, cy + hy)
+        return out
+
+
+class Detection3DArrayView(NamedTuple):
+    """vision_msgs 4.x ``Detection3DArray``."""
+
+    header: HeaderView
+    detections: tuple[Detection3DView, ...]
+
+    def centers_sizes(self) -> tuple[F64, F64]:
+        """``(N, 3)`` box centres and ``(N, 3)`` sizes, in the header's frame."""
+        centers = np.array([(d.bbox.center.position.x, d.bbox.center.position.y,
+                             d.bbox.center.position.z) for d in self.detections],
+                           dtype=np.float64).reshape(-1, 3)
+        sizes = np.array([(d.bbox.size.x, d.bbox.size.y, d.bbox.size.z)
+                          for d in self.detections], dtype=np.float64).reshape(-1, 3)
+        return centers, sizes
+
+
 # --------------------------------------------------------------------------------------------
 # Cursor over one serialised message.
 
 _U32_LE = struct.Struct("<I")
-_LE = {c: struct.Struct("<" + c) for c in ("I", "i", "B", "f", "d", "II", "iI", "7f", "3d", "4d")}
+_LE = {
+    c: struct.Struct("<" + c)
+    for c in ("I", "i", "B", "f", "d", "II", "iI", "7f", "3d", "4d", "5d")
+}
 _BE = {c: struct.Struct(">" + c) for c in _LE}
 
 
@@ -532,7 +614,50 @@ _Transform = _maker(TransformView)
 _TransformStamped = _maker(TransformStampedView)
 _TFMessage = _maker(TFMessageView)
 
+def _hypotheses(c: _Cursor) -> tuple[ObjectHypothesisWithPoseView, ...]:
+    out = []
+    for _ in range(c.u32()):
+        class_id = c.string()
+        (score,) = c.unpack("d", 8, 8)
+        pose = _tnew(PoseView, (c.vector3(), c.quaternion()))
+        cov = c.array("f8", 36)
+        out.append(_tnew(ObjectHypothesisWithPoseView, (
+            _tnew(ObjectHypothesisView, (class_id, score)),
+            _tnew(PoseWithCovarianceView, (pose, cov)),
+        )))
+    return tuple(out)
+
+
+def _detection2d_array(buf: Buffer, cdr: bool) -> Detection2DArrayView:
+    c = _Cursor(buf, cdr=cdr)
+    header = c.header()
+    detections = []
+    for _ in range(c.u32()):
+        det_header = c.header()
+        results = _hypotheses(c)
+        x, y, theta, sx, sy = c.unpack("5d", 40, 8)
+        bbox = _tnew(BoundingBox2DView, (
+            _tnew(Pose2DView, (_tnew(Point2DView, (x, y)), theta)), sx, sy))
+        detections.append(_tnew(Detection2DView, (det_header, results, bbox, c.string())))
+    return _tnew(Detection2DArrayView, (header, tuple(detections)))
+
+
+def _detection3d_array(buf: Buffer, cdr: bool) -> Detection3DArrayView:
+    c = _Cursor(buf, cdr=cdr)
+    header = c.header()
+    detections = []
+    for _ in range(c.u32()):
+        det_header = c.header()
+        results = _hypotheses(c)
+        center = _tnew(PoseView, (c.vector3(), c.quaternion()))
+        bbox = _tnew(BoundingBox3DView, (center, c.vector3()))
+        detections.append(_tnew(Detection3DView, (det_header, results, bbox, c.string())))
+    return _tnew(Detection3DArrayView, (header, tuple(detections)))
+
+
 _PARSERS: dict[str, Callable[[Buffer, bool], Any]] = {
+    "vision_msgs/msg/Detection2DArray": _detection2d_array,
+    "vision_msgs/msg/Detection3DArray": _detection3d_array,
     "sensor_msgs/msg/LaserScan": _laserscan,
     "sensor_msgs/msg/Range": _range,
     "sensor_msgs/msg/PointCloud2": _pointcloud2,
@@ -577,7 +702,9 @@ def parser_for(
     from replay.sources.typestores import ros1_typestore, ros2_typestore
 
     if msgtype == "tf/msg/tfMessage" and not ros1:
-        return None
+        return None  # tf/tfMessage exists only in ROS1
+    if msgtype.startswith("vision_msgs/") and ros1:
+        return None  # the vision_msgs views read the 4.x (ROS2) layout
     reference = (ros1_typestore() if ros1 else ros2_typestore()).fielddefs
     ref_type = "tf2_msgs/msg/TFMessage" if msgtype == "tf/msg/tfMessage" else msgtype
     expected = _layout(reference, ref_type)

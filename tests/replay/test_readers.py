@@ -508,3 +508,56 @@ def test_nothing_written_next_to_recording(shared_dir: Path, tmp_path: Path) -> 
         list(rec.messages())
     after = sorted((p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in bag.iterdir())
     assert before == after
+
+
+def test_vision_msgs_views_equal_rosbags(tmp_path: Path) -> None:
+    from replay.sources.views import Detection2DArrayView, Detection3DArrayView
+    from replay.sources.writer import McapWriter
+
+    path = tmp_path / "det.mcap"
+    with McapWriter(path, profile="ros2") as writer:
+        store = writer.typestore
+        t = store.types
+        writer.add_topic("/det2d", "vision_msgs/msg/Detection2DArray")
+        writer.add_topic("/det3d", "vision_msgs/msg/Detection3DArray")
+        pose = t["geometry_msgs/msg/Pose"](
+            position=t["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
+            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.5, w=0.5),
+        )
+        hyp = t["vision_msgs/msg/ObjectHypothesisWithPose"](
+            hypothesis=t["vision_msgs/msg/ObjectHypothesis"](class_id="car", score=0.75),
+            pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose,
+                                                          covariance=np.arange(36.0)),
+        )
+        sent = []
+        for i in range(4):
+            header = _header(store, seq=0, sec=5, nanosec=i, frame_id="cam")
+            d2 = [t["vision_msgs/msg/Detection2D"](
+                header=header, results=[hyp] * (k % 2 + 1),
+                bbox=t["vision_msgs/msg/BoundingBox2D"](
+                    center=t["vision_msgs/msg/Pose2D"](
+                        position=t["vision_msgs/msg/Point2D"](x=10.0 * k, y=20.0), theta=0.1),
+                    size_x=4.0, size_y=6.0),
+                id=f"track{k}") for k in range(i)]
+            d3 = [t["vision_msgs/msg/Detection3D"](
+                header=header, results=[hyp],
+                bbox=t["vision_msgs/msg/BoundingBox3D"](
+                    center=pose, size=t["geometry_msgs/msg/Vector3"](x=4.0, y=2.0, z=1.5)),
+                id=str(k)) for k in range(i)]
+            m2 = t["vision_msgs/msg/Detection2DArray"](header=header, detections=d2)
+            m3 = t["vision_msgs/msg/Detection3DArray"](header=header, detections=d3)
+            writer.write("/det2d", 100 + i, m2)
+            writer.write("/det3d", 100 + i, m3)
+            sent.append((m2, m3))
+    with open_recording(path) as rec:
+        msgs = list(rec.messages())
+    two = [m.data for m in msgs if m.topic == "/det2d"]
+    three = [m.data for m in msgs if m.topic == "/det3d"]
+    assert all(isinstance(d, Detection2DArrayView) for d in two)
+    assert all(isinstance(d, Detection3DArrayView) for d in three)
+    for (m2, m3), a, b in zip(sent, two, three, strict=True):
+        same(a, m2, "det2d")
+        same(b, m3, "det3d")
+    np.testing.assert_array_equal(two[3].boxes_xyxy()[1], [8.0, 17.0, 12.0, 23.0])
+    centers, sizes = three[2].centers_sizes()
+    assert centers.shape == (2, 3) and sizes[0].tolist() == [4.0, 2.0, 1.5]
