@@ -8,11 +8,13 @@ the records from the start, reads every intact chunk and reports what it skipped
 from __future__ import annotations
 
 import bz2
+import contextlib
+import mmap
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from replay.errors import RecordingError
 from replay.sources.base import Channel, RawItem, SalvageReport
@@ -65,8 +67,11 @@ class Ros1Backend:
         self.path = str(path)
         self._salvage: SalvageReport | None = None
         self._reader: Any = None
-        self._chunks: list[tuple[int, bytes]] = []
-        self._index: list[tuple[int, int, int, int]] = []
+        self._chunks: list[tuple[int, bytes, int, int]] = []  # offset, compression, body
+        self._index: list[tuple[int, int, int, int, int]] = []  # time, order, chunk, at, conn
+        self._cached: tuple[int, bytes] = (-1, b"")
+        self._file: BinaryIO | None = None
+        self._map: mmap.mmap | None = None
         from rosbags.rosbag1 import Reader, ReaderError
 
         try:
@@ -143,67 +148,77 @@ class Ros1Backend:
             except (ReaderError, struct.error, ValueError, OSError) as err:
                 raise RecordingError(self.path, f"corrupted bag data ({_reason(err)})") from None
             return
-        for time_ns, _order, chunk_no, offset in self._index:
-            cid, data = self._message_at(chunk_no, offset)
+        for time_ns, _order, chunk_no, offset, cid in self._index:
             if channel_ids is not None and cid not in channel_ids:
                 continue
             if (start_ns is not None and time_ns < start_ns) or (
                 end_ns is not None and time_ns >= end_ns
             ):
                 continue
-            yield (channels[cid], time_ns, data)
+            yield (channels[cid], time_ns, self._message_at(chunk_no, offset))
 
     # -- salvage -----------------------------------------------------------------------------
 
     def _scan(self, path: Path) -> dict[int, _Conn]:
-        """Scan records from the start; index every message of every intact chunk."""
+        """Scan records from the start; index every message of every intact chunk.
+
+        The file is memory-mapped and chunks are decompressed again when read (one chunk is
+        kept), so salvaging a large bag does not hold it in memory.
+        """
         report = self._salvage
         if report is None:  # pragma: no cover - only called in salvage mode
             raise RecordingError(path, "internal: scan without salvage report")
-        data = path.read_bytes()
-        if not data.startswith(ROS1_MAGIC):
+        self._file = path.open("rb")
+        size = path.stat().st_size
+        self._map = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
+        data = memoryview(self._map)
+        if bytes(data[: len(ROS1_MAGIC)]) != ROS1_MAGIC:
             raise RecordingError(path, "not a ROS1 bag (bad magic)", offset=0)
         conns: dict[int, _Conn] = {}
-        pos = len(ROS1_MAGIC)
-        size = len(data)
         order = 0
-        while pos < size:
-            start = pos
+        records = _records(data, len(ROS1_MAGIC), size)
+        while True:
             try:
-                (hlen,) = _U32.unpack_from(data, pos)
-                header = _fields(data, pos + 4, pos + 4 + hlen)
-                pos += 4 + hlen
-                (dlen,) = _U32.unpack_from(data, pos)
-                body_start = pos + 4
-                pos = body_start + dlen
-                if pos > size or pos + 0 < body_start:
-                    raise ValueError("record runs past the end of the file")
-                op = header["op"][0]
-            except (struct.error, ValueError, KeyError, IndexError, UnicodeDecodeError):
-                report.skipped_bytes += size - start
-                report.reason = report.reason or f"file ends inside a record at byte {start}"
+                item = next(records, None)
+            except _BadRecordError as err:
+                report.skipped_bytes += size - err.offset
+                report.reason = report.reason or f"file ends inside a record at byte {err.offset}"
                 break
+            if item is None:
+                break
+            start, op, header, body, stop = item
             if op == OP_CONNECTION:
-                self._add_conn(conns, header, data, body_start, pos)
+                self._add_conn(conns, header, data, body, stop)
             elif op == OP_CHUNK:
+                chunk_no = len(self._chunks)
+                self._chunks.append((start, header.get("compression", b"none"), body, stop))
                 try:
-                    chunk = _decompress(header, data[body_start:pos])
+                    chunk = self._chunk(chunk_no)
                 except (OSError, ValueError, RuntimeError) as err:
-                    report.skipped_bytes += pos - start
+                    self._chunks[-1] = (start, b"", 0, 0)
+                    report.skipped_bytes += stop - start
                     report.skipped_records += 1
                     report.reason = report.reason or f"corrupted chunk at byte {start} ({err})"
                     continue
-                chunk_no = len(self._chunks)
-                self._chunks.append((start, chunk))
                 order = self._index_chunk(conns, chunk, chunk_no, order, start)
         self._index.sort()
-        for t, _o, chunk_no, offset in self._index:
-            cid = self._cid_at(chunk_no, offset)
+        for t, _o, _chunk_no, _offset, cid in self._index:
             conn = conns[cid]
             conn.count += 1
             conn.first_ns = t if conn.first_ns is None else conn.first_ns
             conn.last_ns = t
         return conns
+
+    def _chunk(self, chunk_no: int) -> bytes:
+        """The decompressed records of a chunk (the last one read is kept)."""
+        if self._cached[0] == chunk_no:
+            return self._cached[1]
+        _start, compression, body, stop = self._chunks[chunk_no]
+        if self._map is None:
+            raise RecordingError(self.path, "the bag is closed")
+        chunk = _decompress(compression, self._map[body:stop])
+        self._cached = (chunk_no, chunk)
+        return chunk
 
     def _add_conn(
         self, conns: dict[int, _Conn], header: dict[str, bytes], buf: bytes | memoryview,
@@ -225,27 +240,20 @@ class Ros1Backend:
         self, conns: dict[int, _Conn], chunk: bytes, chunk_no: int, order: int, where: int
     ) -> int:
         report = self._salvage
-        pos = 0
-        size = len(chunk)
-        while pos < size:
-            rec = pos
+        records = _records(chunk, 0, len(chunk))
+        while True:
             try:
-                (hlen,) = _U32.unpack_from(chunk, pos)
-                header = _fields(chunk, pos + 4, pos + 4 + hlen)
-                pos += 4 + hlen
-                (dlen,) = _U32.unpack_from(chunk, pos)
-                body = pos + 4
-                pos = body + dlen
-                if pos > size:
-                    raise ValueError("record runs past the chunk")
-                op = header["op"][0]
-            except (struct.error, ValueError, KeyError, IndexError, UnicodeDecodeError):
+                item = next(records, None)
+            except _BadRecordError as err:
                 if report is not None:
-                    report.skipped_bytes += size - rec
+                    report.skipped_bytes += len(chunk) - err.offset
                     report.reason = report.reason or f"damaged chunk at byte {where}"
                 break
+            if item is None:
+                break
+            rec, op, header, body, stop = item
             if op == OP_CONNECTION:
-                self._add_conn(conns, header, chunk, body, pos)
+                self._add_conn(conns, header, chunk, body, stop)
             elif op == OP_MSGDATA:
                 (cid,) = _U32.unpack_from(header["conn"])
                 secs, nsecs = struct.unpack("<II", header["time"])
@@ -254,35 +262,67 @@ class Ros1Backend:
                         report.skipped_records += 1
                     continue
                 order += 1
-                self._index.append((secs * 1_000_000_000 + nsecs, order, chunk_no, rec))
+                self._index.append(
+                    (secs * 1_000_000_000 + nsecs, order, chunk_no, rec, cid)
+                )
         return order
 
-    def _cid_at(self, chunk_no: int, offset: int) -> int:
-        chunk = self._chunks[chunk_no][1]
+    def _message_at(self, chunk_no: int, offset: int) -> memoryview:
+        chunk = self._chunk(chunk_no)
         (hlen,) = _U32.unpack_from(chunk, offset)
-        header = _fields(chunk, offset + 4, offset + 4 + hlen)
-        return int(_U32.unpack_from(header["conn"])[0])
-
-    def _message_at(self, chunk_no: int, offset: int) -> tuple[int, memoryview]:
-        chunk = self._chunks[chunk_no][1]
-        (hlen,) = _U32.unpack_from(chunk, offset)
-        header = _fields(chunk, offset + 4, offset + 4 + hlen)
         pos = offset + 4 + hlen
         (dlen,) = _U32.unpack_from(chunk, pos)
-        cid = int(_U32.unpack_from(header["conn"])[0])
-        return cid, memoryview(chunk)[pos + 4 : pos + 4 + dlen]
+        return memoryview(chunk)[pos + 4 : pos + 4 + dlen]
 
     def close(self) -> None:
         if self._reader is not None:
             self._reader.close()
             self._reader = None
         self._chunks.clear()
+        self._cached = (-1, b"")
+        if self._map is not None:
+            # Views handed out may still point into the map; the OS frees it after them.
+            with contextlib.suppress(BufferError):
+                self._map.close()
+            self._map = None
+        if self._file is not None:
+            self._file.close()
+            self._file = None
 
 
-def _decompress(header: dict[str, bytes], body: bytes) -> bytes:
-    compression = header.get("compression", b"none").decode()
+class _BadRecordError(Exception):
+    """A record that runs past its buffer or has an unreadable header (internal)."""
+
+    def __init__(self, offset: int) -> None:
+        super().__init__(offset)
+        self.offset = offset
+
+
+def _records(
+    buf: bytes | memoryview, pos: int, end: int
+) -> Iterator[tuple[int, int, dict[str, bytes], int, int]]:
+    """(record start, op, header fields, body start, body end) of each record in ``buf``."""
+    while pos < end:
+        start = pos
+        try:
+            (hlen,) = _U32.unpack_from(buf, pos)
+            header = _fields(buf, pos + 4, pos + 4 + hlen)
+            pos += 4 + hlen
+            (dlen,) = _U32.unpack_from(buf, pos)
+            body = pos + 4
+            pos = body + dlen
+            if pos > end:
+                raise _BadRecordError(start)
+            op = header["op"][0]
+        except (struct.error, ValueError, KeyError, IndexError, UnicodeDecodeError):
+            raise _BadRecordError(start) from None
+        yield start, op, header, body, pos
+
+
+def _decompress(compression_field: bytes, body: bytes | memoryview) -> bytes:
+    compression = compression_field.decode()
     if compression == "none":
-        return body
+        return bytes(body)
     if compression == "bz2":
         return bz2.decompress(body)
     if compression == "lz4":
