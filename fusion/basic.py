@@ -19,20 +19,10 @@ __all__ = ["RangeClipModule", "RangeClipParams", "RateMonitorModule", "RateMonit
 
 
 def scan_of(value: Any) -> Scan | None:
-    """A :class:`Scan` from a Scan product or a ``sensor_msgs/LaserScan`` message."""
-    if value is None or isinstance(value, Scan):
-        return value
-    data = getattr(value, "data", value)
-    header = data.header
-    return Scan(
-        stamp_ns=int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec),
-        frame_id=str(header.frame_id).lstrip("/"),
-        angle_min_rad=float(data.angle_min),
-        angle_increment_rad=float(data.angle_increment),
-        ranges_m=np.asarray(data.ranges, dtype=np.float32),
-        range_min_m=float(data.range_min),
-        range_max_m=float(data.range_max),
-    )
+    """A :class:`Scan` from a Scan product or a ``sensor_msgs/LaserScan`` message, or ``None``."""
+    from fusion.rule import as_scan
+
+    return None if value is None else as_scan(value)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -77,3 +77,13 @@ def test_info_does_not_import_heavy_libraries(shared_dir: Path) -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True)
     assert "HEAVY []" in proc.stdout
+
+
+def test_python_m_replay_and_version() -> None:
+    proc = run_cli("--version")
+    assert proc.returncode == 0 and "fusion-replay" in proc.stdout
+    proc = run_cli("--help")
+    assert proc.returncode == 0
+    for command in ("info", "view", "run", "simulate", "train", "demo", "metrics", "compare",
+                    "report"):
+        assert command in proc.stdout
