@@ -354,6 +354,11 @@ def run_pipeline_cli(
             + ", ".join(f"{k} ×{v}" for k, v in sorted(summary.products.items())),
             err=True,
         )
+        for name, st in summary.sync.streams.items():
+            click.echo(
+                f"  {name}: {st.received} received, {st.used} used, {st.unmatched} unmatched, "
+                f"{st.late} late, {st.out_of_order} out of order", err=True,
+            )
     finally:
         recording.close()
         if partial_rrd is not None and partial_rrd.exists():
