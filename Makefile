@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml constraints.txt Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,ray]'
 	@# TrackEval is a test-only reference; its PyPI metadata asks for opencv-python, which would
 	@# overwrite the headless build, so it goes in without dependencies (numpy, scipy are here).
 	$(BIN)/python -m pip install -q --no-deps 'trackeval==1.3.0'

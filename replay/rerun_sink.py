@@ -1434,3 +1434,95 @@ def verify_rrd(path: str | Path, *, timeout_s: float = 120.0) -> None:
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
         raise RerunSinkError(f"{path}: rerun rrd verify failed: {' | '.join(tail)}")
+
+
+# --------------------------------------------------------------------------------------------
+# Strategies side by side (appended for metrics.experiment; see its report to the lead)
+# --------------------------------------------------------------------------------------------
+
+
+def strategy_blueprint(
+    *,
+    strategies: Sequence[str],
+    truth_entities: Sequence[str] = (),
+    product_entities: Mapping[str, Sequence[str]] | None = None,
+    error_series: Sequence[str] = (),
+    labels: Mapping[str, str] | None = None,
+) -> rrb.Blueprint:
+    """One 3D view per strategy side by side (same origin ``/``, the TF tree, the ground truth
+    entities and that strategy's products), and one time-series view per error series that
+    overlays every strategy's ``strategies/<name>/<series>``.
+
+    ``product_entities[name]`` are entity paths (``strategies/<name>/modules/<m>/<o>`` or a raw
+    ``topics/…`` entity); without them a view shows everything under ``strategies/<name>``.
+    """
+    if not strategies:
+        raise RerunSinkError("strategy_blueprint needs at least one strategy")
+    products = product_entities or {}
+    names = labels or {}
+    views: list[rrb.View] = []
+    for name in strategies:
+        base = f"/strategies/{_escape_path(name)}"
+        contents = ["+ /tf/**", "+ /tf_roots/**"]
+        contents += [f"+ /{_escape_path(e)}/**" for e in truth_entities if e]
+        own = [e for e in products.get(name, ()) if e]
+        contents += [f"+ /{_escape_path(e)}/**" for e in own] or [f"+ {base}/**"]
+        contents.append(f"- {base}/errors/**")
+        views.append(rrb.Spatial3DView(origin="/", name=names.get(name, name),
+                                       contents=contents))
+    side = rrb.Horizontal(*views) if len(views) <= 3 else rrb.Grid(*views)
+    plots: list[rrb.View] = [
+        rrb.TimeSeriesView(
+            origin="/strategies",
+            name=series.strip("/").replace("errors/", "") + " per frame",
+            contents=[f"+ /strategies/{_escape_path(n)}/{_escape_path(series)}/**"
+                      for n in strategies],
+        )
+        for series in error_series
+    ]
+    if not plots:
+        return rrb.Blueprint(side, auto_views=False, collapse_panels=False)
+    return rrb.Blueprint(
+        rrb.Vertical(side, rrb.Horizontal(*plots), row_shares=[3, 1]),
+        auto_views=False,
+    )
+
+
+def strategy_blueprint_rrd(
+    path: str | Path, *, recording_id: str, strategies: Sequence[str], **kwargs: Any
+) -> Path:
+    """Write an ``.rrd`` that holds only :func:`strategy_blueprint` (sent as the default) for
+    the recording ``recording_id``; merge it with the data parts (:func:`merge_rrds`)."""
+    out = Path(path)
+    blueprint = strategy_blueprint(strategies=strategies, **kwargs)
+    stream = rr.RecordingStream("fusion-replay", recording_id=recording_id, make_default=False,
+                                make_thread_default=False)
+    try:
+        stream.save(str(out), default_blueprint=blueprint)
+        stream.flush()
+    except (OSError, RuntimeError, ValueError) as err:
+        raise RerunSinkError(f"{out}: cannot write the blueprint: {err}") from err
+    finally:
+        stream.disconnect()
+    return out
+
+
+def merge_rrds(parts: Sequence[str | Path], out: str | Path, *, timeout_s: float = 300.0) -> Path:
+    """``rerun rrd merge PARTS -o OUT`` (written under a temporary name, then renamed)."""
+    target = Path(out)
+    tmp = target.with_name(target.name + ".partial.rrd")
+    cmd = [_rerun_cli(), "rrd", "merge", *(str(p) for p in parts), "-o", str(tmp)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
+                              check=False)
+    except (OSError, subprocess.TimeoutExpired) as err:
+        raise RerunSinkError(f"{target}: rerun rrd merge did not run: {err}") from err
+    if proc.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
+        raise RerunSinkError(f"{target}: rerun rrd merge failed: {' | '.join(tail)}")
+    tmp.replace(target)
+    return target
+
+
+__all__ += ["merge_rrds", "strategy_blueprint", "strategy_blueprint_rrd"]
