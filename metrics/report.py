@@ -408,6 +408,18 @@ def _save(fig: Any, base: Path) -> list[Path]:
     return out
 
 
+def _strategy_order(results: Sequence[SavedResult]) -> list[str]:
+    """Strategies in experiment order (as in the tables), so every figure agrees."""
+    rank = {r.strategy: (int(r.spec.get("order", 0)), r.strategy) for r in results}
+    return sorted(rank, key=lambda s: rank[s])
+
+
+def _by_order(results: Sequence[SavedResult], recording: str) -> list[SavedResult]:
+    order = {s: i for i, s in enumerate(_strategy_order(results))}
+    return sorted((r for r in results if r.recording == recording),
+                  key=lambda r: order[r.strategy])
+
+
 def _colors(strategies: Sequence[str]) -> dict[str, Any]:
     import matplotlib as mpl
 
@@ -449,14 +461,14 @@ def fig_errors(results: Sequence[SavedResult], recording: str, base: Path) -> li
     import matplotlib.pyplot as plt
     import polars as pl
 
-    mine = sorted((r for r in results if r.recording == recording), key=lambda r: r.strategy)
+    mine = _by_order(results, recording)
     metrics = sorted({str(s["metric"]) for r in mine for s in r.spec.get("metrics", {}).values()
                       if s.get("kind") == "range"})
     if not mine or not metrics:
         return []
     fig, axes = plt.subplots(len(metrics), 1, figsize=(8, 2.6 * len(metrics)), squeeze=False,
                              sharex=True)
-    colors = _colors([r.strategy for r in mine])
+    colors = _colors(_strategy_order(results))
     t0: int | None = None
     for ax, metric in zip(axes[:, 0], metrics, strict=True):
         for r in mine:
@@ -498,7 +510,7 @@ def fig_scatter(results: Sequence[SavedResult], base: Path) -> list[Path]:
             break
     if metric is None:
         return []
-    strategies = sorted({r.strategy for r in results})
+    strategies = _strategy_order(results)
     ncols = min(3, len(strategies))
     nrows = math.ceil(len(strategies) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.6 * ncols, 3.4 * nrows), squeeze=False)
@@ -537,7 +549,7 @@ def fig_maps(results: Sequence[SavedResult], recording: str, base: Path) -> list
     from fusion.errors import FusionError
     from fusion.grid import load_map_server
 
-    mine = sorted((r for r in results if r.recording == recording), key=lambda r: r.strategy)
+    mine = _by_order(results, recording)
     entries = []
     truth_path = None
     for r in mine:
