@@ -286,7 +286,11 @@ def markdown_table(summary: Summary) -> str:
 
 _TEX_ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
                 "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
-                "^": r"\textasciicircum{}"}
+                "^": r"\textasciicircum{}",
+                # Non-ASCII that labels use: plain pdflatex has no glyphs for them.
+                "°": r"\ensuremath{^\circ}", "±": r"\ensuremath{\pm}", "×": r"\ensuremath{\times}",
+                "µ": r"\ensuremath{\mu}", "α": r"\ensuremath{\alpha}",
+                "≤": r"\ensuremath{\leq}", "≥": r"\ensuremath{\geq}", "–": "--", "—": "---"}
 
 
 def tex_escape(text: str) -> str:

@@ -25,6 +25,8 @@ def results_dir(shipped_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> 
 
 
 def _check_latex_structure(tex: str, n_columns: int) -> None:
+    # Plain pdflatex has no glyphs for non-ASCII characters such as ° or ±.
+    assert tex.isascii(), sorted({ch for ch in tex if not ch.isascii()})
     depth = 0
     for ch in re.sub(r"\\[{}]", "", tex):
         depth += {"{": 1, "}": -1}.get(ch, 0)
