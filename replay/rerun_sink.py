@@ -56,6 +56,7 @@ Entity layout (``<topic>`` is the topic without its leading ``/``, each part esc
         * Detection2DArray → ``Boxes2D``; Detection3DArray → oriented ``Boxes3D``;
         * OccupancyGrid → ``Image`` (free white, occupied black, unknown grey, north up) and a
           textured plane ``topics/<topic>/plane`` in the grid frame;
+        * NavSatFix → ``GeoPoints`` (a map view) and the scalar ``topics/<topic>/altitude_m``;
         * String → ``TextLog``.
     ``<prefix><entity>``
         Products (:meth:`RerunSink.log_product`) and series (:meth:`RerunSink.log_series`).
@@ -1338,6 +1339,19 @@ def _on_occupancy_grid(sink: RerunSink, msg: Message, entity: str) -> None:
     )
 
 
+def _on_navsatfix(sink: RerunSink, msg: Message, entity: str) -> None:
+    d = msg.data
+    lat, lon, alt = float(d.latitude), float(d.longitude), float(d.altitude)
+    if math.isfinite(lat) and math.isfinite(lon):
+        sink._state.stream.log(
+            entity, rr.GeoPoints(lat_lon=[[lat, lon]], radii=rr.Radius.ui_points(4.0))
+        )
+    sink._buffer_series(
+        f"{entity}/altitude_m", ("altitude",), (alt,),
+        log_time_ns=msg.log_time_ns, stamp_ns=msg.stamp_ns, frame_index=sink._state.frame_index,
+    )
+
+
 def _on_string(sink: RerunSink, msg: Message, entity: str) -> None:
     sink._state.stream.log(entity, rr.TextLog(str(msg.data.data)))
 
@@ -1359,6 +1373,7 @@ _HANDLERS: Mapping[str, Any] = {
     "vision_msgs/msg/Detection2DArray": _on_detection2d,
     "vision_msgs/msg/Detection3DArray": _on_detection3d,
     "std_msgs/msg/String": _on_string,
+    "sensor_msgs/msg/NavSatFix": _on_navsatfix,
 }
 """ROS2-style type name → handler ``(sink, message, topic entity)``."""
 

@@ -163,3 +163,14 @@ def test_view_command(shared_dir: Path, tmp_path: Path) -> None:
     assert_verifies(rrd)
     entities = load_rrd(rrd)
     assert "/topics/image_raw" in entities or any("image" in e for e in entities)
+
+
+def test_view_gnss_fix_as_geo_points(shared_dir: Path, tmp_path: Path) -> None:
+    rrd = tmp_path / "fix.rrd"
+    bag = shared_dir / "ros1" / "robot_localization_test1.bag"
+    assert main(["view", str(bag), "--topic", "/fix", "--rrd", str(rrd)]) == 0
+    fix = load_rrd(rrd)["/topics/fix"]
+    positions = fix.rows("GeoPoints:positions")
+    assert len(positions) == 989
+    lat, lon = positions[0][0]
+    assert 30 < lat < 50 and -100 < lon < -60  # a Husky driving in North America
