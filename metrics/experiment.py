@@ -845,6 +845,7 @@ def run_job(job: Job) -> JobOutput:
                             f"errors/{s.name}/{stat}", [st for _, st, _ in s.series],
                             [v for *_, v in s.series],
                             frame_indices=[i for i, _, _ in s.series],
+                            names=[job.label],  # the overlay's legend names strategies
                         )
         except FusionReplayError as err:
             raise ExperimentError(job.recording, f"strategy {job.strategy}", str(err)) from err
@@ -1154,6 +1155,8 @@ def _combine_rrds(config: ExperimentConfig, out_dir: Path, planned: Sequence[Job
                 + [_product_path(k, j) for k in map_outputs] for j in jobs
             },
             error_series=[f"errors/{m}" for m in range_metrics],
+            image_entities=[_product_path(k, j) for j in jobs for k in map_outputs],
+            labels={j.strategy: j.label for j in jobs},
         )
         parts = [raw] + [finals[(j.recording_sha256, j.strategy, j.config_sha256)]
                          / "strategy.rrd" for j in jobs] + [blueprint]

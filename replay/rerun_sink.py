@@ -432,6 +432,9 @@ class _State:
     entity_frames: dict[str, str] = field(default_factory=dict)
     tf_parents: dict[str, str] = field(default_factory=dict)
     tf_rooted: set[str] = field(default_factory=set)
+    unconnected: set[str] = field(default_factory=set)
+    image_entities: set[str] = field(default_factory=set)
+    """Entities holding 2D images: kept out of 3D views, each shown in a 2D view."""
     batch_rows: int = 1
     series_rows: int = 4096
     rows: dict[tuple[str, str], _Rows] = field(default_factory=dict)
@@ -577,6 +580,16 @@ class RerunSink:
         st = self._state
         if st.closed:
             return
+        lonely = sorted(st.unconnected - set(st.tf_parents.values()))
+        if lonely:
+            st.stream.log(
+                "tf_roots",
+                rr.TextLog(
+                    "frames not in the TF tree, shown at the origin: " + ", ".join(lonely),
+                    level=rr.TextLogLevel.WARN,
+                ),
+                static=True,
+            )
         self.flush()
         st.stream.disconnect()
         st.closed = True
@@ -634,10 +647,23 @@ class RerunSink:
         name = _frame_name(frame_id)
         if not name:
             return
-        frames = self._state.entity_frames
+        st = self._state
+        frames = st.entity_frames
         if frames.get(entity) != name:
-            self._state.stream.log(entity, rr.CoordinateFrame(name))
+            st.stream.log(entity, rr.CoordinateFrame(name))
             frames[entity] = name
+            if name not in st.tf_parents and name not in st.tf_rooted:
+                # Not (yet) in the TF tree: hang it below the entity root, so that its data is
+                # shown instead of the view failing on an unreachable frame. A transform that
+                # arrives later replaces the link (see log_transform); frames still unconnected
+                # when the sink closes get a warning in the log view.
+                st.stream.log(
+                    _root_link_entity(name),
+                    rr.Transform3D(parent_frame=ROOT_FRAME, child_frame=name),
+                    static=True,
+                )
+                st.tf_rooted.add(name)
+                st.unconnected.add(name)
 
     # -- TF --------------------------------------------------------------------------------
 
@@ -676,6 +702,7 @@ class RerunSink:
             static=static,
         )
         st.tf_parents[child] = parent
+        st.unconnected.discard(child)
         if child in st.tf_rooted:
             # No longer a root: drop its static link to the entity root.
             st.stream.log(_root_link_entity(child), rr.Clear(recursive=False), static=True)
@@ -834,6 +861,7 @@ class RerunSink:
         stream = self._state.stream
         image = np.ascontiguousarray(np.flipud(grey_bottom_up))
         stream.log(entity, rr.Image(image, color_model=rr.ColorModel.L))
+        self._state.image_entities.add(entity)
         height, width = grey_bottom_up.shape
         if resolution_m <= 0.0 or width == 0 or height == 0 or not _frame_name(frame_id):
             return
@@ -1098,9 +1126,12 @@ class RerunSink:
     def send_blueprint(
         self, blueprint: rrb.BlueprintLike | None = None, *, strategies: Sequence[str] = ()
     ) -> None:
-        """Send ``blueprint`` (default: :func:`default_blueprint` for ``strategies``)."""
+        """Send ``blueprint`` (default: :func:`default_blueprint` for ``strategies`` and the
+        images logged so far)."""
+        images = sorted(self._state.image_entities)
         self._state.stream.send_blueprint(
-            blueprint if blueprint is not None else default_blueprint(strategies=strategies)
+            blueprint if blueprint is not None
+            else default_blueprint(strategies=strategies, image_entities=images)
         )
 
 
@@ -1202,8 +1233,10 @@ def _on_image(sink: RerunSink, msg: Message, entity: str) -> None:
     stream = sink._state.stream
     if model is not None:
         stream.log(entity, rr.Image(pixels, color_model=model))
+        sink._state.image_entities.add(entity)
     else:
         stream.log(entity, rr.DepthImage(pixels, meter=1000.0 if encoding == "16uc1" else 1.0))
+        sink._state.image_entities.add(entity)
 
 
 def _on_compressed_image(sink: RerunSink, msg: Message, entity: str) -> None:
@@ -1215,6 +1248,7 @@ def _on_compressed_image(sink: RerunSink, msg: Message, entity: str) -> None:
     sink._state.stream.log(
         entity, rr.EncodedImage(contents=payload, media_type=_compressed_media_type(fmt))
     )
+    sink._state.image_entities.add(entity)
 
 
 def _on_imu(sink: RerunSink, msg: Message, entity: str) -> None:
@@ -1383,23 +1417,43 @@ _HANDLERS: Mapping[str, Any] = {
 # --------------------------------------------------------------------------------------------
 
 
-def default_blueprint(*, strategies: Sequence[str] = ()) -> rrb.Blueprint:
-    """A 3D view of everything, plots and logs; one 3D view per strategy when given.
+def _image_views(image_entities: Sequence[str]) -> tuple[list[str], list[rrb.View]]:
+    """3D-view exclusions and one 2D view each for entities that hold 2D images.
+
+    A 2D image inside a 3D view (without a pinhole) is an error in the viewer, and a 2D view
+    of an image's whole subtree would pull in 3D children (a grid's textured ``plane``)."""
+    paths = [f"/{e.strip('/')}" for e in image_entities if e.strip("/")]
+    excluded = [f"- {p}" for p in paths]
+    views: list[rrb.View] = [
+        rrb.Spatial2DView(origin=p, name=p.rsplit("/", 1)[-1] or p, contents=["+ $origin"])
+        for p in paths
+    ]
+    return excluded, views
+
+
+def default_blueprint(
+    *, strategies: Sequence[str] = (), image_entities: Sequence[str] = ()
+) -> rrb.Blueprint:
+    """A 3D view of everything, 2D views of the images, plots and logs; one 3D view per
+    strategy when given.
 
     Strategy ``name`` is expected under ``strategies/<name>/``; every strategy view shows the
     raw ``topics/`` and the ``tf/`` tree beside that strategy's products.
     """
+    excluded, image_views = _image_views(image_entities)
+    side: list[rrb.View] = [
+        *image_views[:2],
+        rrb.TimeSeriesView(origin="/", name="Series"),
+        rrb.TextLogView(origin="/", name="Log"),
+    ]
     if not strategies:
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Spatial3DView(origin="/", name="3D"),
-                rrb.Vertical(
-                    rrb.TimeSeriesView(origin="/", name="Series"),
-                    rrb.TextLogView(origin="/", name="Log"),
-                ),
+                rrb.Spatial3DView(origin="/", name="3D", contents=["+ /**", *excluded]),
+                rrb.Vertical(*side),
                 column_shares=[3, 2],
             ),
-            auto_views=True,
+            auto_views=False,
         )
     views: list[rrb.View] = []
     for name in strategies:
@@ -1408,7 +1462,8 @@ def default_blueprint(*, strategies: Sequence[str] = ()) -> rrb.Blueprint:
             rrb.Spatial3DView(
                 origin="/",
                 name=name,
-                contents=["+ /topics/**", "+ /tf/**", "+ /tf_roots/**", f"+ {base}/**"],
+                contents=["+ /topics/**", "+ /tf/**", "+ /tf_roots/**", f"+ {base}/**",
+                          *excluded],
             )
         )
     return rrb.Blueprint(
@@ -1463,6 +1518,7 @@ def strategy_blueprint(
     product_entities: Mapping[str, Sequence[str]] | None = None,
     error_series: Sequence[str] = (),
     labels: Mapping[str, str] | None = None,
+    image_entities: Sequence[str] = (),
 ) -> rrb.Blueprint:
     """One 3D view per strategy side by side (same origin ``/``, the TF tree, the ground truth
     entities and that strategy's products), and one time-series view per error series that
@@ -1470,6 +1526,8 @@ def strategy_blueprint(
 
     ``product_entities[name]`` are entity paths (``strategies/<name>/modules/<m>/<o>`` or a raw
     ``topics/…`` entity); without them a view shows everything under ``strategies/<name>``.
+    ``image_entities`` hold 2D images (a grid's image beside its textured plane): they are kept
+    out of the 3D views.
     """
     if not strategies:
         raise RerunSinkError("strategy_blueprint needs at least one strategy")
@@ -1483,6 +1541,7 @@ def strategy_blueprint(
         own = [e for e in products.get(name, ()) if e]
         contents += [f"+ /{_escape_path(e)}/**" for e in own] or [f"+ {base}/**"]
         contents.append(f"- {base}/errors/**")
+        contents += _image_views(image_entities)[0]
         views.append(rrb.Spatial3DView(origin="/", name=names.get(name, name),
                                        contents=contents))
     side = rrb.Horizontal(*views) if len(views) <= 3 else rrb.Grid(*views)
