@@ -572,3 +572,40 @@ def test_log_frame_logs_each_message_once(shared_dir: Path, tmp_path: Path) -> N
     assert data["/topics/scan"].times_of("Points3D:positions", "stamp") == [
         s.stamp_ns for s in scans
     ]
+
+
+def test_blueprint_keeps_images_out_of_3d_views(tmp_path: Path) -> None:
+    from replay.rerun_sink import default_blueprint, strategy_blueprint
+
+    bp: Any = default_blueprint(image_entities=["topics/camera/image", "topics/map"])
+    view3d, side = bp.root_container.contents
+    assert "- /topics/camera/image" in view3d.contents and "+ /**" in view3d.contents
+    images = [v for v in side.contents if v.origin in ("/topics/camera/image", "/topics/map")]
+    assert len(images) == 2 and all(v.contents == ["+ $origin"] for v in images)
+    bp = strategy_blueprint(strategies=["a", "b"], image_entities=["strategies/a/modules/m/map"],
+                            labels={"a": "Strategy A"})
+    views = list(bp.root_container.contents)
+    assert [v.name for v in views] == ["Strategy A", "b"]
+    assert all("- /strategies/a/modules/m/map" in v.contents for v in views)
+
+
+def test_frames_outside_the_tf_tree_are_shown_and_warned(tmp_path: Path) -> None:
+    path = tmp_path / "lonely.rrd"
+    with RerunSink(rrd_path=path) as sink:
+        sink.log_transform(parent_frame="odom", child_frame="base_link",
+                           translation_m=(0, 0, 0), rotation_xyzw=(0, 0, 0, 1), stamp_ns=1)
+        sink.set_frame(0, stamp_ns=1)
+        sink.log_product("truth", Pose(stamp_ns=1, frame_id="map", child_frame_id="robot",
+                                       translation_m=(1.0, 2.0, 0.0),
+                                       rotation_xyzw=(0.0, 0.0, 0.0, 1.0)), frame_index=0,
+                         stamp_ns=1)
+        sink.log_product("scan", Scan(stamp_ns=1, frame_id="base_link", angle_min_rad=0.0,
+                                      angle_increment_rad=0.1,
+                                      ranges_m=np.ones(4, np.float32), range_min_m=0.1,
+                                      range_max_m=5.0), frame_index=0, stamp_ns=1)
+    assert_verifies(path)
+    entities = load_rrd(path)
+    assert "/tf_roots/map" in entities  # linked to the root instead of failing the view
+    assert "/tf_roots/base_link" not in entities  # in the tree: no link
+    log = entities["/tf_roots"].static["TextLog:text"]
+    assert log == [["frames not in the TF tree, shown at the origin: map"]]
