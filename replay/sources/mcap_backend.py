@@ -43,6 +43,7 @@ _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _MSG = struct.Struct("<HIQQ")
+_REC_MSG = struct.Struct("<BQHIQQ")
 _CHUNK = struct.Struct("<QQQI")
 _FOOTER = struct.Struct("<QQI")
 
@@ -374,17 +375,29 @@ class McapBackend:
         channels = self._channel_objs
         out: list[RawItem] = []
         append = out.append
-        unpack = _MSG.unpack_from
         body = _MSG.size
         last = -1
         ordered = True
         filtered = wanted is not None or start_ns is not None or end_ns is not None
         lo = -1 if start_ns is None else start_ns
         hi = 1 << 64 if end_ns is None else end_ns
-        for op, s, e in _records(data, begin, stop):
-            if op != OP_MESSAGE:
+        # The hot loop: records parsed inline (one struct call for the record header and the
+        # message header together), no generator in between.
+        rec_msg = _REC_MSG.unpack_from
+        rec = _REC.unpack_from
+        pos = begin
+        while pos < stop:
+            if pos + 9 > stop:
+                raise _TruncatedError(pos)
+            if data[pos] != OP_MESSAGE:
+                (_op, length) = rec(data, pos)
+                pos += 9 + length
                 continue
-            cid, _seq, log_ns, _pub = unpack(data, s)
+            _op, length, cid, _seq, log_ns, _pub = rec_msg(data, pos)
+            s, e = pos + 9, pos + 9 + length
+            if e > stop:
+                raise _TruncatedError(pos)
+            pos = e
             if filtered and (
                 (wanted is not None and cid not in wanted) or log_ns < lo or log_ns >= hi
             ):
@@ -399,6 +412,8 @@ class McapBackend:
                 ordered = False
             last = log_ns
             append((channel, log_ns, data[s + body : e]))
+        if pos > stop:
+            raise _TruncatedError(stop)
         if not ordered:
             out.sort(key=itemgetter(1))  # stable: equal times keep file order
         return out
