@@ -418,14 +418,19 @@ _ROS1_HEAD = struct.Struct("<IiII")
 _SCAN_FIXED = struct.Struct("<7fI")
 
 
+def _cdr_le_header(buf: Buffer) -> tuple[HeaderView, int]:
+    """The Header of a little-endian CDR message and the (4-aligned) offset after it."""
+    sec, nanosec, n = _CDR_HEAD.unpack_from(buf, 4)
+    pos = 16 + n
+    frame_id = bytes(buf[16 : pos - 1]).decode() if n else ""
+    return _tnew(HeaderView, (_tnew(TimeView, (sec, nanosec)), frame_id, None)), pos + -pos % 4
+
+
 def _laserscan(buf: Buffer, cdr: bool) -> LaserScanView:
     if cdr and buf[1] == 1:
         # The common case, little-endian CDR: one struct call per block, one array for both
         # sequences (CDR aligns them to 4 bytes, so both are slices of one float32 view).
-        sec, nanosec, n = _CDR_HEAD.unpack_from(buf, 4)
-        pos = 16 + n
-        frame_id = bytes(buf[16 : pos - 1]).decode() if n else ""
-        pos += -pos % 4
+        header, pos = _cdr_le_header(buf)
         a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, n_ranges = (
             _SCAN_FIXED.unpack_from(buf, pos)
         )
@@ -436,8 +441,7 @@ def _laserscan(buf: Buffer, cdr: bool) -> LaserScanView:
         (n_int,) = _U32_LE.unpack_from(buf, pos * 4)
         intensities = floats[pos + 1 : pos + 1 + n_int]
         return _tnew(LaserScanView, (
-            _tnew(HeaderView, (_tnew(TimeView, (sec, nanosec)), frame_id, None)),
-            a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, ranges, intensities,
+            header, a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, ranges, intensities,
         ))
     if not cdr:
         seq, sec, nanosec, n = _ROS1_HEAD.unpack_from(buf, 0)
@@ -530,10 +534,7 @@ _F8LE = _DTYPES["<f8"]
 def _odometry(buf: Buffer, cdr: bool) -> OdometryView:
     if cdr and buf[1] == 1:
         # Little-endian CDR fast path: two struct calls and two array views.
-        sec, nanosec, n = _CDR_HEAD.unpack_from(buf, 4)
-        pos = 16 + n
-        frame_id = bytes(buf[16 : pos - 1]).decode() if n else ""
-        pos += -pos % 4
+        header, pos = _cdr_le_header(buf)
         (m,) = _STR_LEN.unpack_from(buf, pos)
         child = bytes(buf[pos + 4 : pos + 3 + m]).decode() if m else ""
         pos += 4 + m
@@ -544,7 +545,7 @@ def _odometry(buf: Buffer, cdr: bool) -> OdometryView:
         lx, ly, lz, ax, ay, az = _TWIST6.unpack_from(buf, pos)
         twist_cov = np.frombuffer(buf, _F8LE, 36, pos + 48)
         return _tnew(OdometryView, (
-            _tnew(HeaderView, (_tnew(TimeView, (sec, nanosec)), frame_id, None)),
+            header,
             child,
             _tnew(PoseWithCovarianceView, (
                 _tnew(PoseView, (_tnew(Vector3View, (px, py, pz)),
