@@ -79,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     args = sys.argv[1:] if argv is None else argv
     debug = "--debug" in args
+    from replay import progress
+
+    progress.enable()
     try:
         result: Any = cli.main(args=args, prog_name="fusion-replay", standalone_mode=False)
     except FusionReplayError as err:

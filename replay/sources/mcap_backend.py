@@ -18,7 +18,7 @@ import mmap
 import os
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
@@ -46,6 +46,10 @@ _MSG = struct.Struct("<HIQQ")
 _REC_MSG = struct.Struct("<BQHIQQ")
 _CHUNK = struct.Struct("<QQQI")
 _FOOTER = struct.Struct("<QQI")
+
+
+def _no_progress(_n: int) -> None:
+    return None
 
 
 class _TruncatedError(Exception):
@@ -146,6 +150,7 @@ class McapBackend:
         self._channels: dict[int, _ChannelRec] = {}
         self._chunks: list[_ChunkIdx] = []
         self._indexed = False
+        self._progress: Callable[[int], None] = _no_progress
         try:
             if not self._read_summary():
                 self._scan()
@@ -280,9 +285,14 @@ class McapBackend:
 
     def _scan(self) -> None:
         """Sequential pass over a file without a usable summary: channels, counts, times."""
+        from replay.progress import bytes_bar
+
         self._indexed = False
-        for _ in self._iter_sequential(None, None, None, count_only=True):
-            pass
+        with bytes_bar(f"scanning {Path(self.path).name}", len(self._buf)) as update:
+            self._progress = update
+            for _ in self._iter_sequential(None, None, None, count_only=True):
+                pass
+        self._progress = _no_progress
 
     def _make_channels(self) -> dict[int, Channel]:
         out = {}
@@ -548,6 +558,7 @@ class McapBackend:
                 handle(op, buf, pos + 9, stop)
             if pos // _DROP_EVERY != stop // _DROP_EVERY:
                 self._drop_pages()
+            self._progress(stop - pos)
             pos = stop
             if pending and not count_only:
                 pending.sort()

@@ -11,7 +11,7 @@ import bz2
 import contextlib
 import mmap
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -165,9 +165,6 @@ class Ros1Backend:
         The file is memory-mapped and chunks are decompressed again when read (one chunk is
         kept), so salvaging a large bag does not hold it in memory.
         """
-        report = self._salvage
-        if report is None:  # pragma: no cover - only called in salvage mode
-            raise RecordingError(path, "internal: scan without salvage report")
         self._file = path.open("rb")
         size = path.stat().st_size
         self._map = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
@@ -175,8 +172,31 @@ class Ros1Backend:
         if bytes(data[: len(ROS1_MAGIC)]) != ROS1_MAGIC:
             raise RecordingError(path, "not a ROS1 bag (bad magic)", offset=0)
         conns: dict[int, _Conn] = {}
-        order = 0
         records = _records(data, len(ROS1_MAGIC), size)
+        from replay.progress import bytes_bar
+
+        with bytes_bar(f"salvaging {path.name}", size) as update:
+            self._scan_records(records, data, conns, update, size)
+        self._index.sort()
+        for t, _o, _chunk_no, _offset, cid in self._index:
+            conn = conns[cid]
+            conn.count += 1
+            conn.first_ns = t if conn.first_ns is None else conn.first_ns
+            conn.last_ns = t
+        return conns
+
+    def _scan_records(
+        self,
+        records: Iterator[tuple[int, int, dict[str, bytes], int, int]],
+        data: memoryview,
+        conns: dict[int, _Conn],
+        update: Callable[[int], None],
+        size: int,
+    ) -> None:
+        report = self._salvage
+        if report is None:  # pragma: no cover - only called in salvage mode
+            raise RecordingError(self.path, "internal: scan without salvage report")
+        order = 0
         while True:
             try:
                 item = next(records, None)
@@ -187,6 +207,7 @@ class Ros1Backend:
             if item is None:
                 break
             start, op, header, body, stop = item
+            update(stop - start)
             if op == OP_CONNECTION:
                 self._add_conn(conns, header, data, body, stop)
             elif op == OP_CHUNK:
@@ -201,13 +222,6 @@ class Ros1Backend:
                     report.reason = report.reason or f"corrupted chunk at byte {start} ({err})"
                     continue
                 order = self._index_chunk(conns, chunk, chunk_no, order, start)
-        self._index.sort()
-        for t, _o, _chunk_no, _offset, cid in self._index:
-            conn = conns[cid]
-            conn.count += 1
-            conn.first_ns = t if conn.first_ns is None else conn.first_ns
-            conn.last_ns = t
-        return conns
 
     def _chunk(self, chunk_no: int) -> bytes:
         """The decompressed records of a chunk (the last one read is kept)."""
