@@ -29,6 +29,8 @@ BUILTIN: Mapping[str, str] = {
     "rule_fusion": "fusion.rule:RuleFusionModule",
     "scan_nn": "fusion.scan_nn:ScanNNModule",
     "grid_mapper": "fusion.grid:GridMapperModule",
+    "detections_2d": "fusion.detections:Detections2DModule",
+    "detections_3d": "fusion.detections:Detections3DModule",
 }
 
 

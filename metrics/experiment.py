@@ -96,7 +96,11 @@ from metrics.results import (
 )
 
 __all__ = [
+    "DETECTION_FIELDS",
     "METRIC_KINDS",
+    "RANGE_STATS",
+    "STATS",
+    "TRACKS_FILE",
     "CompareSummary",
     "ExperimentConfig",
     "ExperimentError",
@@ -115,7 +119,7 @@ __all__ = [
 F64 = npt.NDArray[np.float64]
 
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
-METRIC_KINDS = ("range", "map", "scalar")
+METRIC_KINDS = ("range", "map", "scalar", "tracking", "detection")
 STATS: Mapping[str, tuple[tuple[str, str, str, str], ...]] = {
     # kind: (stat, label, unit, better)
     "range": (
@@ -129,9 +133,39 @@ STATS: Mapping[str, tuple[tuple[str, str, str, str], ...]] = {
         ("iou", "IoU", "%", "higher"),
     ),
     "scalar": (("mean", "Mean", "", "lower"),),
+    "tracking": (
+        ("MOTA", "MOTA", "%", "higher"),
+        ("MOTP", "MOTP", "%", "higher"),
+        ("IDF1", "IDF1", "%", "higher"),
+        ("HOTA", "HOTA", "%", "higher"),
+        ("DetA", "DetA", "%", "higher"),
+        ("AssA", "AssA", "%", "higher"),
+        ("IDSW", "IDSW", "count", "lower"),
+        ("FP", "FP", "count", "lower"),
+        ("FN", "FN", "count", "lower"),
+    ),
+    "detection": (
+        ("precision", "Precision", "%", "higher"),
+        ("fp_rate", "FP rate", "%", "lower"),
+        ("miss_rate", "Miss rate", "%", "lower"),
+    ),
 }
 """Per metric kind, the statistics a result reports: name, table label, unit, better direction.
-``%`` statistics are stored as fractions and shown ×100."""
+``%`` statistics are stored as fractions and shown ×100; ``count`` ones are integers.
+``detection`` results whose boxes carry ranges add :data:`RANGE_STATS`."""
+
+RANGE_STATS = (
+    ("range_mae_m", "Range MAE", "m", "lower"),
+    ("range_rmse_m", "Range RMSE", "m", "lower"),
+)
+DETECTION_FIELDS = ("tp", "fp", "fn", "range_n", "range_error_sum_m", "range_abs_error_sum_m",
+                    "range_sq_error_sum_m2")
+"""Per-frame, per-class counts of a ``detection`` metric in ``frames.parquet``
+(key ``<field>@<class>``), in the order of :attr:`metrics.detection.DetectionResult.per_frame`."""
+TRACKS_FILE = "tracks.parquet"
+"""Per-frame ids and similarities of ``tracking`` metrics: ``metric, group, frame, role, i, j,
+value`` with role ``gt`` (slot i, id j), ``pred`` (slot i, id j) or ``sim`` (gt slot i, pred
+slot j, similarity value > 0); ``group`` is ``all`` or a class."""
 
 
 class ExperimentError(MetricsError):
@@ -321,6 +355,10 @@ METRIC_KEYS: Mapping[str, tuple[str, ...]] = {
     "range": ("kind", "pred", "truth", "mask", "tolerance_m", "range_max_m", "label"),
     "map": ("kind", "pred", "truth_map", "tolerance_cells", "occupied_thresh", "label"),
     "scalar": ("kind", "pred", "key", "label", "unit", "better"),
+    "tracking": ("kind", "pred", "truth", "similarity", "threshold", "per_class", "classes",
+                 "label"),
+    "detection": ("kind", "pred", "truth", "similarity", "threshold", "class_aware", "classes",
+                  "label"),
 }
 
 
@@ -402,6 +440,8 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
             m.setdefault("occupied_thresh", 0.65)
         elif kind == "scalar" and not isinstance(m.get("key"), str):
             raise ExperimentError(source, f"metrics.{mname}.key", "is required")
+        elif kind in ("tracking", "detection"):
+            _check_object_metric(source, mname, m, shared["streams"])
         metrics.append(MetricSpec(name=mname, kind=str(kind), params={
             k: v for k, v in m.items() if k != "kind"}))
     if not metrics:
@@ -472,6 +512,32 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
         masks={k: dict(v) for k, v in masks.items()}, seed=seed, max_frames=max_frames,
         bootstrap_resamples=resamples, confidence=confidence,
     )
+
+
+def _check_object_metric(source: str, mname: str, m: dict[str, Any],
+                         streams: Mapping[str, Any]) -> None:
+    """Validate and complete a ``tracking`` / ``detection`` metric table (in place)."""
+    from metrics.similarity import SIMILARITIES
+
+    key = f"metrics.{mname}"
+    if m.get("truth") not in streams:
+        raise ExperimentError(source, f"{key}.truth",
+                              f"{m.get('truth')!r} is not a stream or ground_truth name")
+    sim = m.setdefault("similarity", "iou2d")
+    if sim not in SIMILARITIES:
+        raise ExperimentError(source, f"{key}.similarity",
+                              f"unknown similarity {sim!r} (allowed: {', '.join(SIMILARITIES)})")
+    thr = m.setdefault("threshold", 2.0 if sim == "center" else 0.5)
+    if not isinstance(thr, int | float) or isinstance(thr, bool) or thr <= 0 or (
+            sim != "center" and thr > 1):
+        raise ExperimentError(source, f"{key}.threshold",
+                              "must be in (0, 1] (for center: a distance in metres > 0)")
+    classes = m.setdefault("classes", [])
+    if not isinstance(classes, list) or not all(isinstance(c, str) and c for c in classes):
+        raise ExperimentError(source, f"{key}.classes", "must be an array of class names")
+    flag = "per_class" if m["kind"] == "tracking" else "class_aware"
+    if not isinstance(m.setdefault(flag, m["kind"] == "detection"), bool):
+        raise ExperimentError(source, f"{key}.{flag}", "must be true or false")
 
 
 def _check_pipeline(source: str, name: str, pipeline: Mapping[str, Any]) -> None:
@@ -757,7 +823,141 @@ class _ScalarScorer:
         return {"mean": float(np.mean(vals)) if vals else math.nan}
 
 
-_Scorer = _RangeScorer | _MapScorer | _ScalarScorer
+class _ObjectScorer:
+    """Collects the ground-truth and predicted objects of each frame (``tracking`` and
+    ``detection`` metrics); frames pair by the runner's frame, not by stamp, so the pipeline's
+    sync policy decides which messages belong together."""
+
+    def __init__(self, spec: Mapping[str, Any]) -> None:
+        self.name = str(spec["name"])
+        self.kind = str(spec["kind"])
+        self.pred_key = str(spec["pred_key"])
+        self.truth_key = str(spec["truth"])
+        self.similarity = str(spec["similarity"])
+        self.threshold = float(spec["threshold"])
+        self.classes = tuple(str(c) for c in spec.get("classes", ()))
+        self.per_class = bool(spec.get("per_class", False))
+        self.class_aware = bool(spec.get("class_aware", True))
+        self.frames: list[int] = []
+        self.stamps: list[int] = []
+        self.gt: list[Any] = []
+        self.pred: list[Any] = []
+        self.rows: list[tuple[int, int, str, float]] = []
+        self.tracks: list[tuple[str, int, str, int, int, float]] = []
+        self.by_class: dict[str, dict[str, float]] = {}
+
+    def _frame(self, obj: Any, index: int) -> Any:
+        import dataclasses
+
+        from metrics.topics import frame_from_message
+
+        try:
+            f = frame_from_message(obj)
+        except MetricsError as err:
+            raise MetricsError(f"metric {self.name}: {err}") from err
+        if self.classes:
+            f = f.select(np.asarray([c in self.classes for c in f.classes], dtype=bool))
+        # the stamp becomes the frame's position: pairing by frame, stamps need not be unique
+        return dataclasses.replace(f, stamp_ns=index)
+
+    def update(self, result: Any) -> None:
+        from metrics.topics import ObjectFrame
+
+        truth, pred = _lookup(result, self.truth_key), _lookup(result, self.pred_key)
+        idx, stamp = int(result.index), int(result.stamp_ns)
+        if truth is None:
+            self.rows.append((idx, stamp, "missing", 1.0))
+            return
+        t = len(self.gt)
+        g = self._frame(truth, t)
+        if pred is None:
+            width = g.boxes.shape[1]
+            p = ObjectFrame(stamp_ns=t, kind=g.kind, ids=(), classes=(), scores=np.zeros(0),
+                            boxes=np.zeros((0, width)), ranges_m=np.zeros(0))
+        else:
+            p = self._frame(pred, t)
+        self.gt.append(g)
+        self.pred.append(p)
+        self.frames.append(idx)
+        self.stamps.append(stamp)
+        if self.kind == "tracking":
+            self.rows.append((idx, stamp, "n_gt", float(len(g.ids))))
+            self.rows.append((idx, stamp, "n_pred", float(len(p.ids))))
+
+    def _match_distance_m(self) -> float:
+        return self.threshold if self.similarity == "center" else 2.0
+
+    def core_threshold(self) -> float:
+        return 0.5 if self.similarity == "center" else self.threshold
+
+    def summary(self) -> dict[str, float]:
+        if self.kind == "tracking":
+            return self._tracking()
+        return self._detection()
+
+    def groups(self) -> list[str | None]:
+        if not self.per_class:
+            return [None]
+        return sorted({c for f in (*self.gt, *self.pred) for c in f.classes})
+
+    def _tracking(self) -> dict[str, float]:
+        from metrics.topics import sequence_from_object_frames
+        from metrics.tracking import combine_results, evaluate_sequence
+
+        results = []
+        for cls in self.groups():
+            try:
+                seq = sequence_from_object_frames(
+                    self.gt, self.pred, similarity=self.similarity,
+                    match_distance_m=self._match_distance_m(), cls=cls)
+            except MetricsError as err:
+                raise MetricsError(f"metric {self.name}: {err}") from err
+            group = "all" if cls is None else cls
+            for t, (gi, pi, sim) in enumerate(zip(seq.gt_ids, seq.pred_ids, seq.similarity,
+                                                  strict=True)):
+                f = self.frames[t]
+                self.tracks.extend((group, f, "gt", k, int(v), math.nan)
+                                   for k, v in enumerate(gi))
+                self.tracks.extend((group, f, "pred", k, int(v), math.nan)
+                                   for k, v in enumerate(pi))
+                for a, b in zip(*np.nonzero(sim > 0), strict=True):
+                    self.tracks.append((group, f, "sim", int(a), int(b), float(sim[a, b])))
+            res = evaluate_sequence(seq, threshold=self.core_threshold())
+            results.append(res)
+            if cls is not None:
+                self.by_class[cls] = {k: float(v) for k, v in res.summary().items()}
+        if not results or not self.gt:
+            return {stat: math.nan for stat, *_ in STATS["tracking"]}
+        return {k: float(v) for k, v in combine_results(results).summary().items()}
+
+    def _detection(self) -> dict[str, float]:
+        from metrics.detection import evaluate_detections
+        from metrics.topics import detection_frames
+
+        if not self.gt:
+            return {stat: math.nan for stat, *_ in STATS["detection"]}
+        try:
+            frames = detection_frames(self.gt, self.pred, similarity=self.similarity,
+                                      match_distance_m=self._match_distance_m())
+        except MetricsError as err:
+            raise MetricsError(f"metric {self.name}: {err}") from err
+        res = evaluate_detections(frames, threshold=self.core_threshold(),
+                                  class_aware=self.class_aware,
+                                  classes=self.classes or None)
+        for t, block in enumerate(res.per_frame):
+            for k, cls in enumerate(res.classes):
+                for j, fld in enumerate(DETECTION_FIELDS):
+                    self.rows.append((self.frames[t], self.stamps[t], f"{fld}@{cls}",
+                                      float(block[k, j])))
+        for cls, c in res.per_class.items():
+            self.by_class[cls] = {k: float(v) for k, v in c.summary().items()}
+        return {k: float(v) for k, v in res.total.summary().items()}
+
+    def has_ranges(self) -> bool:
+        return any(v.get("range_n", 0.0) > 0 for v in self.by_class.values())
+
+
+_Scorer = _RangeScorer | _MapScorer | _ScalarScorer | _ObjectScorer
 
 
 def _scorer(spec: Mapping[str, Any]) -> _Scorer:
@@ -766,6 +966,8 @@ def _scorer(spec: Mapping[str, Any]) -> _Scorer:
         return _RangeScorer(spec)
     if kind == "map":
         return _MapScorer(spec)
+    if kind in ("tracking", "detection"):
+        return _ObjectScorer(spec)
     return _ScalarScorer(spec)
 
 
@@ -860,11 +1062,20 @@ def run_job(job: Job) -> JobOutput:
     column = 0
     rows: list[tuple[str, int, int, str, float]] = []
     samples: list[tuple[str, int, int, float, float]] = []
+    tracks: list[tuple[str, str, int, str, int, int, float]] = []
     for s, m in zip(scorers, job.metrics, strict=True):
         kind = str(m["kind"])
         for stat, value in s.summary().items():
             summary[f"{s.name}/{stat}"] = None if math.isnan(value) else value
         stat_specs = STATS[kind]
+        if isinstance(s, _ObjectScorer):
+            for cls, values in sorted(s.by_class.items()):
+                for stat, value in values.items():
+                    summary[f"{s.name}/{cls}/{stat}"] = None if math.isnan(value) else value
+            spec.setdefault("classes", {})[s.name] = sorted(s.by_class)
+            if kind == "detection" and s.has_ranges():
+                stat_specs = (*stat_specs, *RANGE_STATS)
+            tracks.extend((s.name, *t) for t in s.tracks)
         if kind == "scalar":
             stat_specs = (("mean", str(m.get("label", s.name)), str(m.get("unit", "")),
                            str(m.get("better", "lower"))),)
@@ -874,6 +1085,8 @@ def run_job(job: Job) -> JobOutput:
                 "metric": s.name, "kind": kind, "stat": stat, "label": label, "unit": unit,
                 "better": better, "title": str(m.get("label", s.name)), "column": column,
             }
+            if isinstance(s, _ObjectScorer):
+                spec["metrics"][f"{s.name}/{stat}"]["core_threshold"] = s.core_threshold()
             column += 1
         rows.extend((s.name, i, st, k, v) for i, st, k, v in s.rows)
         if isinstance(s, _RangeScorer):
@@ -901,6 +1114,14 @@ def run_job(job: Job) -> JobOutput:
         {"metric": pl.Utf8, "frame": pl.Int64, "beam": pl.Int64, "pred_m": pl.Float64,
          "truth_m": pl.Float64},
     )
+    if tracks:
+        tracks.sort(key=lambda r: r[:6])
+        files[TRACKS_FILE] = _parquet(
+            {name: [r[k] for r in tracks] for k, name in enumerate(
+                ("metric", "group", "frame", "role", "i", "j", "value"))},
+            {"metric": pl.Utf8, "group": pl.Utf8, "frame": pl.Int64, "role": pl.Utf8,
+             "i": pl.Int64, "j": pl.Int64, "value": pl.Float64},
+        )
     wall_s = time.perf_counter() - t0
     manifest = {
         "recording_path": job.recording_path,

@@ -183,6 +183,157 @@ def _range_cell(frames: Sequence[pl.DataFrame], metric: str, stat: str, *,
     return Cell(value=point, low=lo, high=hi, n=n_frames)
 
 
+_DET_STATS = ("precision", "fp_rate", "miss_rate", "range_mae_m", "range_rmse_m")
+
+
+def _det_scores(tot: F64) -> dict[str, F64]:
+    """Detection scores from summed counts ``(..., 7)`` (fields of DETECTION_FIELDS)."""
+    tp, fp, fn, rn = tot[..., 0], tot[..., 1], tot[..., 2], tot[..., 3]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return {
+            "precision": tp / np.maximum(1, tp + fp), "fp_rate": fp / np.maximum(1, tp + fp),
+            "miss_rate": fn / np.maximum(1, tp + fn),
+            "range_mae_m": np.where(rn > 0, tot[..., 5] / rn, np.nan),
+            "range_rmse_m": np.where(rn > 0, np.sqrt(tot[..., 6] / np.maximum(rn, 1)), np.nan),
+        }  # fmt: skip
+
+
+def _det_counts(df: pl.DataFrame, metric: str, cls: str | None) -> F64:
+    """``(frames, 7)`` per-frame counts of one class (``None``: every class summed)."""
+    import polars as pl
+
+    from metrics.experiment import DETECTION_FIELDS
+
+    sub = df.filter(pl.col("metric") == metric).filter(pl.col("key").str.contains("@"))
+    if sub.height == 0:
+        return np.zeros((0, len(DETECTION_FIELDS)))
+    sub = sub.with_columns(pl.col("key").str.split_exact("@", 1).struct.rename_fields(
+        ["field", "cls"]).alias("parts")).unnest("parts")
+    if cls is not None:
+        sub = sub.filter(pl.col("cls") == cls)
+    frames = np.unique(df.filter(pl.col("metric") == metric)["frame"].to_numpy())
+    out = np.zeros((frames.size, len(DETECTION_FIELDS)))
+    if sub.height == 0:
+        return out
+    pos = np.searchsorted(frames, sub["frame"].to_numpy())
+    col = np.asarray([DETECTION_FIELDS.index(f) for f in sub["field"].to_list()])
+    np.add.at(out, (pos, col), sub["value"].to_numpy())
+    return out
+
+
+def _det_cells(parts: Sequence[F64], *, resamples: int, confidence: float,
+               rng: np.random.Generator) -> dict[str, Cell]:
+    """Detection cells from per-recording per-frame counts: the point from the summed counts;
+    recordings resampled where there are several, frames otherwise."""
+    parts = [p for p in parts if p.shape[0]]
+    if not parts:
+        nan = math.nan
+        return {k: Cell(value=nan, low=nan, high=nan, n=0) for k in _DET_STATS}
+    point = _det_scores(sum((p.sum(axis=0) for p in parts), np.zeros(parts[0].shape[1])))
+    units = np.stack([p.sum(axis=0) for p in parts]) if len(parts) > 1 else parts[0]
+    idx = rng.integers(0, units.shape[0], size=(resamples, units.shape[0]))
+    boot = _det_scores(units[idx].sum(axis=1))
+    out = {}
+    for k in _DET_STATS:
+        lo, hi = _percentile_ci(float(point[k]), boot[k], confidence)
+        out[k] = Cell(value=float(point[k]), low=lo, high=hi, n=int(units.shape[0]))
+    return out
+
+
+def _sequences(result: SavedResult, metric: str) -> dict[str, Any]:
+    """The saved ``tracking`` sequences of a result, by group (``all`` or a class)."""
+    import polars as pl
+
+    from metrics.experiment import TRACKS_FILE
+    from metrics.tracking import SequenceData
+
+    frames_df = _frames(result).filter(pl.col("metric") == metric).filter(
+        pl.col("key") == "n_gt")
+    frames = sorted(int(f) for f in frames_df["frame"].to_list())
+    path = result.path / TRACKS_FILE
+    try:
+        df = pl.read_parquet(path).filter(pl.col("metric") == metric) if path.is_file() else None
+    except (OSError, pl.exceptions.PolarsError) as err:
+        raise MetricsError(f"{path}: unreadable ({err})") from err
+    groups = sorted(set(df["group"].to_list())) if df is not None and df.height else ["all"]
+    classes = result.spec.get("classes", {}).get(metric, [])
+    if classes and groups == ["all"] and df is None:
+        groups = list(classes)
+    pos = {f: t for t, f in enumerate(frames)}
+    out: dict[str, Any] = {}
+    for g in groups:
+        n = len(frames)
+        gt_ids: list[list[int]] = [[] for _ in range(n)]
+        pred_ids: list[list[int]] = [[] for _ in range(n)]
+        pairs: list[list[tuple[int, int, float]]] = [[] for _ in range(n)]
+        if df is not None:
+            sub = df.filter(pl.col("group") == g).sort(["frame", "role", "i", "j"])
+            for f, role, i, j, v in zip(sub["frame"].to_list(), sub["role"].to_list(),
+                                         sub["i"].to_list(), sub["j"].to_list(),
+                                         sub["value"].to_list(), strict=True):
+                t = pos[int(f)]
+                if role == "gt":
+                    gt_ids[t].append(int(j))
+                elif role == "pred":
+                    pred_ids[t].append(int(j))
+                else:
+                    pairs[t].append((int(i), int(j), float(v)))
+        sims = []
+        for t in range(n):
+            m = np.zeros((len(gt_ids[t]), len(pred_ids[t])))
+            for i, j, v in pairs[t]:
+                m[i, j] = v
+            sims.append(m)
+        out[g] = SequenceData(
+            gt_ids=tuple(np.asarray(x, dtype=np.int64) for x in gt_ids),
+            pred_ids=tuple(np.asarray(x, dtype=np.int64) for x in pred_ids),
+            similarity=tuple(sims),
+            num_gt_ids=max((max(x) + 1 for x in gt_ids if x), default=0),
+            num_pred_ids=max((max(x) + 1 for x in pred_ids if x), default=0),
+        )
+    return out
+
+
+def _tracking_cells(per_rec: Sequence[Mapping[str, Any]], stats: Sequence[str], *,
+                    threshold: float, resamples: int, confidence: float,
+                    rng: np.random.Generator) -> dict[str, Cell]:
+    """Tracking cells, combined the TrackEval way (summed counts, HOTA's own weighting) over
+    recordings and classes; recordings resampled where there are several, else frames (ids
+    relabelled; association scores then lean optimistic, see :mod:`metrics.bootstrap`)."""
+    from metrics.tracking import combine_results, evaluate_sequence, sequence_from_frames
+
+    evaluated = [[evaluate_sequence(seq, threshold=threshold) for seq in rec.values()]
+                 for rec in per_rec]
+    flat = [r for rec in evaluated for r in rec]
+    nan = math.nan
+    if not flat:
+        return {k: Cell(value=nan, low=nan, high=nan, n=0) for k in stats}
+    point = combine_results(flat).summary()
+    boot = np.full((resamples, len(stats)), np.nan)
+    n_units = len(per_rec)
+    if n_units > 1:
+        for b in range(resamples):
+            pick = rng.integers(0, n_units, n_units)
+            s = combine_results([r for i in pick for r in evaluated[i]]).summary()
+            boot[b] = [float(s[k]) for k in stats]
+    else:
+        seqs = list(per_rec[0].values())
+        n_frames = seqs[0].num_frames if seqs else 0
+        n_units = n_frames
+        for b in range(resamples if n_frames else 0):
+            idx = np.sort(rng.integers(0, n_frames, n_frames))
+            parts = [evaluate_sequence(sequence_from_frames(
+                gt_ids=[q.gt_ids[i] for i in idx], pred_ids=[q.pred_ids[i] for i in idx],
+                similarity=[q.similarity[i] for i in idx]), threshold=threshold) for q in seqs]
+            s = combine_results(parts).summary()
+            boot[b] = [float(s[k]) for k in stats]
+    out = {}
+    for k, stat in enumerate(stats):
+        lo, hi = _percentile_ci(float(point[stat]), boot[:, k], confidence)
+        out[stat] = Cell(value=float(point[stat]), low=lo, high=hi, n=n_units)
+    return out
+
+
 def _mean_cell(values: F64, *, resamples: int, confidence: float,
                rng: np.random.Generator) -> Cell:
     v = values[np.isfinite(values)]
@@ -210,13 +361,38 @@ def summarise(results: Sequence[SavedResult], *, scope: str = "all", seed: int =
     frames_cache: dict[Path, pl.DataFrame] = {}
     for si, s in enumerate(strategies):
         mine = [r for r in chosen if r.strategy == s]
+        grouped: dict[str, dict[str, Cell]] = {}
+        for mi, metric_name in enumerate(sorted({str(v.get("metric")) for r in mine
+                                                 for v in r.spec.get("metrics", {}).values()
+                                                 if v.get("kind") in ("tracking",
+                                                                      "detection")})):
+            specs = [v for v in mine[0].spec.get("metrics", {}).values()
+                     if v.get("metric") == metric_name]
+            if not specs:
+                continue
+            # one generator per (strategy, metric): every column of it from the same resamples
+            rng = np.random.default_rng([seed, si, 1000 + mi])
+            if specs[0]["kind"] == "detection":
+                parts = [_det_counts(frames_cache.setdefault(r.path, _frames(r)), metric_name,
+                                     None) for r in mine]
+                grouped[metric_name] = _det_cells(parts, resamples=resamples,
+                                                  confidence=confidence, rng=rng)
+            else:
+                stats = [str(v["stat"]) for v in specs]
+                grouped[metric_name] = _tracking_cells(
+                    [_sequences(r, metric_name) for r in mine], stats,
+                    threshold=float(specs[0].get("core_threshold", 0.5)),
+                    resamples=resamples, confidence=confidence, rng=rng)
         for ci, col in enumerate(columns):
             # one generator per cell, seeded by position: independent of other cells
             rng = np.random.default_rng([seed, si, ci])
             spec = mine[0].spec.get("metrics", {}).get(col.key, {})
             kind, metric, stat = spec.get("kind"), spec.get("metric"), spec.get("stat")
             scale = _scale(col.unit)
-            if kind == "range":
+            if kind in ("tracking", "detection"):
+                cell = grouped.get(str(metric), {}).get(
+                    str(stat), Cell(value=math.nan, low=math.nan, high=math.nan, n=0))
+            elif kind == "range":
                 dfs = [frames_cache.setdefault(r.path, _frames(r)) for r in mine]
                 cell = _range_cell(dfs, str(metric), str(stat), resamples=resamples,
                                    confidence=confidence, rng=rng)
@@ -241,7 +417,7 @@ def _fmt(v: float, digits: int = DIGITS) -> str:
 
 
 def _digits(col: Column) -> int:
-    return 1 if col.unit == "%" else DIGITS
+    return 1 if col.unit == "%" else 0 if col.unit == "count" else DIGITS
 
 
 def _best(summary: Summary, col: Column) -> set[str]:
@@ -261,7 +437,8 @@ def _arrow(col: Column) -> str:
 def markdown_table(summary: Summary) -> str:
     """The summary as a Markdown table (value [low, high], best per column in bold)."""
     head = ["Strategy"] + [
-        f"{c.title}: {c.label}" + (f" ({c.unit})" if c.unit else "") + f" {_arrow(c)}"
+        f"{c.title}: {c.label}" + (f" ({c.unit})" if c.unit not in ("", "count") else "")
+        + f" {_arrow(c)}"
         for c in summary.columns
     ]
     lines = ["| " + " | ".join(head) + " |",
@@ -317,7 +494,7 @@ def latex_table(summary: Summary, *, caption: str | None = None) -> str:
     out.append(" ".join(rules))
     head = ["Strategy"]
     for c in cols:
-        unit = rf" [{tex_escape(c.unit)}]" if c.unit else ""
+        unit = rf" [{tex_escape(c.unit)}]" if c.unit not in ("", "count") else ""
         arrow = r"$\downarrow$" if c.better == "lower" else r"$\uparrow$"
         head.append(f"{tex_escape(c.label)}{unit} {arrow}")
     out.append(" & ".join(head) + r" \\")
@@ -346,6 +523,140 @@ def _caption(summary: Summary) -> str:
     where = "all recordings" if summary.scope == "all" else summary.scope
     return (f"Strategies over {where}: value with its {pct} % bootstrap interval; "
             "best per column in bold.")
+
+
+# --------------------------------------------------------------------------------------------
+# Per-class detection tables
+# --------------------------------------------------------------------------------------------
+
+_CLASS_COLUMNS = (
+    ("precision", "Precision", "%", "higher"), ("fp_rate", "FP rate", "%", "lower"),
+    ("miss_rate", "Miss rate", "%", "lower"), ("TP", "TP", "count", "higher"),
+    ("FP", "FP", "count", "lower"), ("FN", "FN", "count", "lower"),
+)
+
+
+def class_summaries(results: Sequence[SavedResult], metric: str, *, seed: int = 0,
+                    resamples: int = 1000, confidence: float = 0.95) -> dict[str, Summary]:
+    """Per class of a ``detection`` metric, a summary (strategies × precision, FP rate, miss
+    rate, counts, range MAE where known) over every recording."""
+    mine_all = [r for r in results if metric in r.spec.get("classes", {})]
+    classes = sorted({c for r in mine_all for c in r.spec["classes"][metric]})
+    strategies = _strategy_order(mine_all)
+    labels = {r.strategy: str(r.spec.get("label", r.strategy)) for r in mine_all}
+    ranged = any((r.summary.get(f"{metric}/{c}/range_n") or 0) > 0 for r in mine_all
+                 for c in classes)
+    cols = [*_CLASS_COLUMNS, *((("range_mae_m", "Range MAE", "m", "lower"),) if ranged else ())]
+    title = next((str(v["title"]) for r in mine_all for v in r.spec.get("metrics", {}).values()
+                  if v.get("metric") == metric), metric)
+    columns = tuple(Column(key=k, title=title, label=lab, unit=u, better=b)
+                    for k, lab, u, b in cols)
+    out: dict[str, Summary] = {}
+    for ki, cls in enumerate(classes):
+        cells: dict[tuple[str, str], Cell] = {}
+        for si, s in enumerate(strategies):
+            mine = [r for r in mine_all if r.strategy == s]
+            parts = [_det_counts(_frames(r), metric, cls) for r in mine]
+            rng = np.random.default_rng([seed, si, 2000 + ki])
+            ratio = _det_cells(parts, resamples=resamples, confidence=confidence, rng=rng)
+            tot = sum((p.sum(axis=0) for p in parts if p.shape[0]), np.zeros(7))
+            counts = {"TP": tot[0], "FP": tot[1], "FN": tot[2]}
+            for c in columns:
+                if c.key in counts:
+                    v = float(counts[c.key])
+                    cells[(s, c.key)] = Cell(value=v, low=math.nan, high=math.nan, n=1)
+                else:
+                    r_ = ratio[c.key]
+                    k = _scale(c.unit)
+                    cells[(s, c.key)] = Cell(value=r_.value * k, low=r_.low * k,
+                                             high=r_.high * k, n=r_.n)
+        out[cls] = Summary(scope="all", strategies=tuple(strategies), labels=labels,
+                           columns=columns, cells=cells, confidence=confidence)
+    return out
+
+
+def _class_cell(summary: Summary, s: str, c: Column, best: set[str], *, tex: bool) -> str:
+    cell, d = summary.cells[(s, c.key)], _digits(c)
+    v = _fmt(cell.value, d) if math.isfinite(cell.value) or not tex else "--"
+    if s in best:
+        v = rf"\textbf{{{v}}}" if tex else f"**{v}**"
+    if math.isfinite(cell.low) and cell.n > 1:
+        lo, hi = _fmt(cell.low, d), _fmt(cell.high, d)
+        v += rf" {{\scriptsize[{lo}, {hi}]}}" if tex else f" [{lo}, {hi}]"
+    return v
+
+
+def class_markdown(tables: Mapping[str, Summary]) -> str:
+    """Classes × strategies as rows, best per class and column in bold."""
+    first = next(iter(tables.values()))
+    head = ["Class", "Strategy"] + [
+        c.label + (f" ({c.unit})" if c.unit and c.unit != "count" else "") + f" {_arrow(c)}"
+        for c in first.columns]
+    lines = ["| " + " | ".join(head) + " |",
+             "|" + "|".join(["---", "---"] + [":---:"] * len(first.columns)) + "|"]
+    for cls, summ in tables.items():
+        best = {c.key: _best(summ, c) for c in summ.columns}
+        for k, s in enumerate(summ.strategies):
+            row = [cls if k == 0 else "", summ.labels.get(s, s)]
+            row += [_class_cell(summ, s, c, best[c.key], tex=False) for c in summ.columns]
+            lines.append("| " + " | ".join(row) + " |")
+    pct = round(first.confidence * 100)
+    lines += ["", f"{first.columns[0].title}: per class over all recordings; [{pct} % bootstrap "
+              "interval] (recordings resampled where there are several, else frames); "
+              "bold: best per class and column."]
+    return "\n".join(lines) + "\n"
+
+
+def class_latex(tables: Mapping[str, Summary]) -> str:
+    """The per-class table as booktabs LaTeX (ASCII only)."""
+    first = next(iter(tables.values()))
+    cols = first.columns
+    out = [r"\begin{tabular}{ll" + "c" * len(cols) + "}", r"\toprule"]
+    head = ["Class", "Strategy"]
+    for c in cols:
+        unit = rf" [{tex_escape(c.unit)}]" if c.unit and c.unit != "count" else ""
+        arrow = r"$\downarrow$" if c.better == "lower" else r"$\uparrow$"
+        head.append(f"{tex_escape(c.label)}{unit} {arrow}")
+    out += [" & ".join(head) + r" \\", r"\midrule"]
+    for n, (cls, summ) in enumerate(tables.items()):
+        if n:
+            out.append(r"\midrule")
+        best = {c.key: _best(summ, c) for c in summ.columns}
+        for k, s in enumerate(summ.strategies):
+            row = [tex_escape(cls) if k == 0 else "", tex_escape(summ.labels.get(s, s))]
+            row += [_class_cell(summ, s, c, best[c.key], tex=True) for c in cols]
+            out.append(" & ".join(row) + r" \\")
+    out += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(out) + "\n"
+
+
+def fig_classes(tables: Mapping[str, Summary], base: Path) -> list[Path]:
+    """Per-class bars (precision, FP rate, miss rate) per strategy, with intervals."""
+    import matplotlib.pyplot as plt
+
+    first = next(iter(tables.values()))
+    keys = [c for c in first.columns if c.unit == "%"]
+    classes = list(tables)
+    strategies = first.strategies
+    colors = _colors(strategies)
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.4), squeeze=False)
+    width = 0.8 / max(1, len(strategies))
+    x = np.arange(len(classes))
+    for ax, col in zip(axes[0], keys, strict=True):
+        for k, s in enumerate(strategies):
+            cells = [tables[c].cells[(s, col.key)] for c in classes]
+            vals = np.array([c.value for c in cells])
+            err = np.vstack([np.nan_to_num(vals - np.array([c.low for c in cells])),
+                             np.nan_to_num(np.array([c.high for c in cells]) - vals)])
+            ax.bar(x + (k - (len(strategies) - 1) / 2) * width, np.nan_to_num(vals), width,
+                   yerr=err, capsize=2, color=colors[s], label=first.labels.get(s, s))
+        ax.set_xticks(x, classes, fontsize=8)
+        ax.set_title(f"{col.label} ({col.unit}) {_arrow(col)}", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{first.columns[0].title}: per class", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, base)
 
 
 # --------------------------------------------------------------------------------------------
@@ -660,10 +971,23 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
     for rec, s in per_rec.items():
         files.append(_write(out_dir / f"summary-{rec}.tex", latex_table(s)))
         files.append(_write(out_dir / f"summary-{rec}.md", markdown_table(s)))
+    det_metrics = sorted({m for r in results for m in r.spec.get("classes", {})
+                          for v in r.spec.get("metrics", {}).values()
+                          if v.get("metric") == m and v.get("kind") == "detection"})
+    class_tables = {m: t for m in det_metrics
+                    if (t := class_summaries(results, m, **kw))}  # type: ignore[arg-type]
+    class_md = []
+    for m, t in class_tables.items():
+        text = class_markdown(t)
+        class_md += [f"## Per class: {m}", "", text]
+        files.append(_write(out_dir / f"classes-{m}.md", text))
+        files.append(_write(out_dir / f"classes-{m}.tex", class_latex(t)))
     figs: list[Path] = []
     if figures:
+        (out_dir / "figures").mkdir(exist_ok=True)
+        for m, t in class_tables.items():
+            figs += fig_classes(t, out_dir / "figures" / f"classes-{m}")
         fig_dir = out_dir / "figures"
-        fig_dir.mkdir(exist_ok=True)
         figs += fig_bars(overall, fig_dir / "bars")
         for rec in recordings:
             figs += fig_errors(results, rec, fig_dir / f"errors-{rec}")
@@ -685,14 +1009,16 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
     rel = [f.relative_to(out_dir) for f in files]
     lines = ["# Experiment report", "",
              f"{len(results)} results: {len(recordings)} recordings × "
-             f"{len({r.strategy for r in results})} strategies.", "", md_all]
+             f"{len({r.strategy for r in results})} strategies.", "", md_all, *class_md]
     if diff_md is not None:
         lines += ["## Difference to the baseline", "", f"Baseline: `{baseline}`", "", diff_md,
                   "[diff.md](diff.md) · [diff.tex](diff.tex) · [diff.csv](diff.csv)", ""]
     lines += ["## Tables", "", "- [summary.md](summary.md) (all recordings and each one)",
               "- LaTeX (booktabs, `\\input` them): [summary.tex](summary.tex)"
               + "".join(f", [summary-{r}.tex](summary-{r}.tex)" for r in recordings),
-              "- long table: [long.csv](long.csv), [long.parquet](long.parquet)", ""]
+              "- long table: [long.csv](long.csv), [long.parquet](long.parquet)",
+              *(f"- per class: [classes-{m}.md](classes-{m}.md), "
+                f"[classes-{m}.tex](classes-{m}.tex)" for m in class_tables), ""]
     if figs:
         lines += ["## Figures", ""]
         for p in rel:

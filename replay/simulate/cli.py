@@ -77,3 +77,12 @@ def indoor(
         f"{total} messages, {summary.size_bytes / 1e6:.2f} MB"
     )
     click.echo(f"map: {summary.map_pgm} + {summary.map_yaml}")
+
+
+def _register_converters() -> None:
+    from replay.simulate.kitti import kitti
+
+    simulate.add_command(kitti)
+
+
+_register_converters()

@@ -1,0 +1,238 @@
+"""Detections as products: vision_msgs ``Detection2DArray`` / ``Detection3DArray`` messages (or
+box products) to :class:`fusion.products.Boxes2D` / :class:`fusion.products.Boxes3D`, with a
+score threshold and a class filter, so "the raw detector" and "the detector above a score" are
+two strategies of one experiment.
+
+Track ids (``detections[i].id``) are kept when every detection of the frame has an integer id;
+otherwise the product carries no ids (per-frame detections). Class labels are the best
+hypothesis's ``class_id``; ``class_ids`` are filled when every label is an integer.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import numpy.typing as npt
+
+from fusion.errors import FusionError, ModuleConfigError
+from fusion.module import ModuleFrame
+from fusion.products import Boxes2D, Boxes3D, Product
+
+__all__ = [
+    "Detections2DModule",
+    "Detections3DModule",
+    "DetectionsParams",
+    "boxes2d_of",
+    "boxes3d_of",
+]
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DetectionsParams:
+    """Keep detections scoring at least ``min_score`` whose class is in ``classes`` (empty:
+    every class); ``keep_ids = false`` drops track ids (score a tracker as a detector)."""
+
+    min_score: float = -math.inf
+    classes: tuple[str, ...] = ()
+    keep_ids: bool = True
+
+    def __post_init__(self) -> None:
+        if math.isnan(self.min_score):
+            raise ModuleConfigError("detections", "min_score", "must be a number")
+        if not all(isinstance(c, str) and c for c in self.classes):
+            raise ModuleConfigError("detections", "classes", "must be non-empty strings")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _Common:
+    ids: I64
+    class_ids: I64
+    scores: F64
+    labels: tuple[str, ...]
+
+
+def _best(det: Any) -> tuple[str, float, Any]:
+    best: tuple[str, float, Any] | None = None
+    for res in getattr(det, "results", ()) or ():
+        hyp = getattr(res, "hypothesis", res)
+        cls = getattr(hyp, "class_id", None)
+        if cls is None:
+            cls = getattr(hyp, "id", "")
+        s = float(getattr(hyp, "score", math.nan))
+        if best is None or s > best[1]:
+            best = (str(cls), s, getattr(res, "pose", None))
+    return best if best is not None else ("", math.nan, None)
+
+
+def _ints(values: Sequence[str]) -> I64:
+    """The values as int64 when every one is an integer, else an empty array."""
+    out = []
+    for v in values:
+        try:
+            out.append(int(v))
+        except ValueError:
+            return np.zeros(0, dtype=np.int64)
+    return np.asarray(out, dtype=np.int64)
+
+
+def _common(ids: Sequence[str], labels: Sequence[str], scores: Sequence[float]) -> _Common:
+    return _Common(ids=_ints(ids) if all(ids) else np.zeros(0, dtype=np.int64),
+                   class_ids=_ints(labels) if all(labels) else np.zeros(0, dtype=np.int64),
+                   scores=np.asarray(scores, dtype=np.float64), labels=tuple(labels))
+
+
+def _range_of(pose: Any) -> float:
+    p = getattr(getattr(pose, "pose", pose), "position", None)
+    if p is None:
+        return math.nan
+    v = (float(p.x), float(p.y), float(p.z))
+    return math.sqrt(sum(c * c for c in v)) if any(v) else math.nan
+
+
+def _stamp_ns(value: Any) -> int:
+    stamp = getattr(value, "stamp_ns", None)
+    if stamp is not None:
+        return int(stamp)
+    header = value.data.header
+    nsec = getattr(header.stamp, "nanosec", getattr(header.stamp, "nsec", 0))
+    return int(header.stamp.sec) * 1_000_000_000 + int(nsec)
+
+
+def boxes2d_of(value: Any) -> Boxes2D | None:
+    """A :class:`Boxes2D` from a Boxes2D product or a ``Detection2DArray`` message."""
+    if value is None or isinstance(value, Boxes2D):
+        return value
+    msgtype = str(getattr(value, "msgtype", ""))
+    if not msgtype.endswith("Detection2DArray"):
+        raise FusionError(f"expected a Detection2DArray or Boxes2D, got "
+                          f"{msgtype or type(value).__name__}")
+    msg = value.data
+    n = len(msg.detections)
+    xyxy = np.zeros((n, 4), dtype=np.float64)
+    ids, labels, scores, ranges = [], [], [], []
+    for i, det in enumerate(msg.detections):
+        c = det.bbox.center
+        pos = getattr(c, "position", c)
+        hw, hh = float(det.bbox.size_x) / 2, float(det.bbox.size_y) / 2
+        xyxy[i] = (float(pos.x) - hw, float(pos.y) - hh, float(pos.x) + hw, float(pos.y) + hh)
+        label, score, pose = _best(det)
+        ids.append(str(getattr(det, "id", "") or ""))
+        labels.append(label)
+        scores.append(score)
+        ranges.append(_range_of(pose))
+    com = _common(ids, labels, scores)
+    r = np.asarray(ranges, dtype=np.float64)
+    return Boxes2D(stamp_ns=_stamp_ns(value), frame_id=str(msg.header.frame_id), xyxy=xyxy,
+                   ids=com.ids, class_ids=com.class_ids, scores=com.scores, labels=com.labels,
+                   ranges_m=r if np.isfinite(r).any() else np.zeros(0, dtype=np.float64))
+
+
+def boxes3d_of(value: Any) -> Boxes3D | None:
+    """A :class:`Boxes3D` from a Boxes3D product or a ``Detection3DArray`` message."""
+    if value is None or isinstance(value, Boxes3D):
+        return value
+    msgtype = str(getattr(value, "msgtype", ""))
+    if not msgtype.endswith("Detection3DArray"):
+        raise FusionError(f"expected a Detection3DArray or Boxes3D, got "
+                          f"{msgtype or type(value).__name__}")
+    msg = value.data
+    n = len(msg.detections)
+    centers, sizes, yaw = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
+    ids, labels, scores = [], [], []
+    for i, det in enumerate(msg.detections):
+        p, q, s = det.bbox.center.position, det.bbox.center.orientation, det.bbox.size
+        centers[i] = (float(p.x), float(p.y), float(p.z))
+        sizes[i] = (float(s.x), float(s.y), float(s.z))
+        qx, qy, qz, qw = float(q.x), float(q.y), float(q.z), float(q.w)
+        yaw[i] = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        label, score, _ = _best(det)
+        ids.append(str(getattr(det, "id", "") or ""))
+        labels.append(label)
+        scores.append(score)
+    com = _common(ids, labels, scores)
+    return Boxes3D(stamp_ns=_stamp_ns(value), frame_id=str(msg.header.frame_id),
+                   centers_m=centers, sizes_m=sizes, yaw_rad=yaw, ids=com.ids,
+                   class_ids=com.class_ids, scores=com.scores, labels=com.labels)
+
+
+def _keep(p: DetectionsParams, scores: F64, labels: tuple[str, ...], n: int) -> npt.NDArray[
+        np.bool_]:
+    keep = np.ones(n, dtype=bool)
+    if math.isfinite(p.min_score) and scores.size == n:
+        keep &= np.nan_to_num(scores, nan=-math.inf) >= p.min_score
+    if p.classes:
+        wanted = set(p.classes)
+        keep &= np.asarray([c in wanted for c in labels] if len(labels) == n else [False] * n,
+                           dtype=bool)
+    return keep
+
+
+def _pick(values: Any, keep: npt.NDArray[np.bool_], n: int) -> Any:
+    return values[keep] if values.shape[0] == n else values
+
+
+class Detections2DModule:
+    """``Detection2DArray`` (or Boxes2D) → thresholded, class-filtered :class:`Boxes2D`."""
+
+    name: ClassVar[str] = "detections_2d"
+    inputs: ClassVar[tuple[str, ...]] = ("detections",)
+    outputs: ClassVar[tuple[str, ...]] = ("boxes",)
+    Params = DetectionsParams
+
+    def __init__(self, params: DetectionsParams | None = None) -> None:
+        self.params = params or DetectionsParams()
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def step(self, frame: ModuleFrame) -> Mapping[str, Product]:
+        boxes = boxes2d_of(frame.get("detections"))
+        if boxes is None:
+            return {}
+        n = boxes.xyxy.shape[0]
+        keep = _keep(self.params, boxes.scores, boxes.labels, n)
+        return {"boxes": Boxes2D(
+            stamp_ns=boxes.stamp_ns, frame_id=boxes.frame_id, xyxy=boxes.xyxy[keep],
+            ids=_pick(boxes.ids, keep, n) if self.params.keep_ids else np.zeros(0, np.int64),
+            class_ids=_pick(boxes.class_ids, keep, n), scores=_pick(boxes.scores, keep, n),
+            labels=tuple(c for c, k in zip(boxes.labels, keep, strict=False) if k)
+            if len(boxes.labels) == n else boxes.labels,
+            ranges_m=_pick(boxes.ranges_m, keep, n),
+        )}
+
+
+class Detections3DModule:
+    """``Detection3DArray`` (or Boxes3D) → thresholded, class-filtered :class:`Boxes3D`."""
+
+    name: ClassVar[str] = "detections_3d"
+    inputs: ClassVar[tuple[str, ...]] = ("detections",)
+    outputs: ClassVar[tuple[str, ...]] = ("boxes",)
+    Params = DetectionsParams
+
+    def __init__(self, params: DetectionsParams | None = None) -> None:
+        self.params = params or DetectionsParams()
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def step(self, frame: ModuleFrame) -> Mapping[str, Product]:
+        boxes = boxes3d_of(frame.get("detections"))
+        if boxes is None:
+            return {}
+        n = boxes.centers_m.shape[0]
+        keep = _keep(self.params, boxes.scores, boxes.labels, n)
+        return {"boxes": Boxes3D(
+            stamp_ns=boxes.stamp_ns, frame_id=boxes.frame_id, centers_m=boxes.centers_m[keep],
+            sizes_m=boxes.sizes_m[keep], yaw_rad=boxes.yaw_rad[keep],
+            ids=_pick(boxes.ids, keep, n) if self.params.keep_ids else np.zeros(0, np.int64),
+            class_ids=_pick(boxes.class_ids, keep, n), scores=_pick(boxes.scores, keep, n),
+            labels=tuple(c for c, k in zip(boxes.labels, keep, strict=False) if k)
+            if len(boxes.labels) == n else boxes.labels,
+        )}
