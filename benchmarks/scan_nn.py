@@ -1,75 +1,140 @@
 """Fused scans per second of each network on 2 CPU threads (a benchmark, not a test).
 
-Each network is evaluated as the demo runs it: only on its beams (the fusion FoV: 49 beams for
-LiDAR-Sonar, the camera's 85 beams for LiDAR-Camera-Sonar; the LiDAR passes through elsewhere,
-:meth:`fusion.scan_nn.TrainedModel.fuse`), and for reference on all 360 beams. Batched: 256 scans
-per call; single: one scan per call. Paths: torch fp32 (``inference_mode``), torch bf16 autocast
-(batched), numpy (single scan). Weights are untrained (speed does not depend on them).
-Run: ``python benchmarks/scan_nn.py`` (the study's robot fused at 0.2 Hz; goal ≥ 500 scans/s for
-the 50 × 80 network).
+Each network runs as the demo runs it, end to end from raw scans (:meth:`TrainedModel.fuse`:
+the derived inputs ``cone_min``/``ratio`` and the neighbour context are computed, then the
+network is evaluated only on its beams — the fusion FoV, 49 beams for LiDAR-Sonar, the camera's
+85 beams for LiDAR-Camera-Sonar; the LiDAR passes through elsewhere), and for reference on all
+360 beams. Columns (scans/s, the best of ``REPEATS`` timings of at least ``MIN_S`` each):
+
+* ``batched fp32`` — ``fuse`` on ``BATCH`` scans per call;
+* ``batched bf16`` — the network alone under bf16 autocast on the same batch's features;
+* ``net fp32`` — the network alone, fp32, same batch (what ``fuse`` adds is the difference);
+* ``single torch`` — ``fuse`` on one scan per call;
+* ``single numpy`` — one scan: :func:`fusion.scan_nn.scan_inputs`, features, the numpy MLP.
+
+Weights are untrained (speed does not depend on them). Run: ``python benchmarks/scan_nn.py``
+(the study's robot fused at 0.2 Hz; our goal: >= 500 scans/s for the study's 50 x 80 network on
+its 85 beams, batched, 2 threads).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
 import numpy as np
 import torch
 
-from fusion.scan_nn import PRESETS, TrainedModel, build_model, make_features
+from fusion.scan_nn import (
+    PRESETS,
+    NNConfig,
+    TrainedModel,
+    build_model,
+    make_features,
+    scan_inputs,
+)
+from fusion.sonar import sonar_to_beams
 
-BEAMS = {"lidar-sonar": 49, "lidar-camera-sonar": 85, "study-lidar-sonar": 49,
-         "study-lidar-camera-sonar": 85}  # fmt: skip
+BATCH = 256
+REPEATS = 3
+MIN_S = 0.4
+ANGLES = np.deg2rad(np.arange(360.0))
+SONARS = (((0.149, 0.08), 0.17), ((0.149, -0.08), -0.17))  # TurtleBot3 mounts in base_scan
+CONE = np.abs(np.angle(np.exp(1j * ANGLES))) <= math.radians(24.7)  # 49 beams
+CAMERA = np.abs(np.angle(np.exp(1j * ANGLES))) <= 0.75  # 85 beams
 
 
-def rate(fn: Callable[[], object], scans_per_call: int, min_s: float = 1.0) -> float:
+def rate(fn: Callable[[], object], scans_per_call: int) -> float:
+    """Best scans/s over ``REPEATS`` timings."""
     fn()
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < min_s:
-        fn()
-        n += 1
-    return n * scans_per_call / (time.perf_counter() - t0)
+    best = 0.0
+    for _ in range(REPEATS):
+        n, t0 = 0, time.perf_counter()
+        while (elapsed := time.perf_counter() - t0) < MIN_S:
+            fn()
+            n += 1
+        best = max(best, n * scans_per_call / elapsed)
+    return best
+
+
+def scans(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    lidar = rng.uniform(0.2, 3.5, (n, 360)).astype(np.float32)
+    lidar[rng.random(lidar.shape) < 0.1] = 0.0
+    camera = np.where(CAMERA, rng.uniform(0.3, 4.0, (n, 360)), np.nan).astype(np.float32)
+    sb = np.stack(
+        [
+            np.stack(
+                [
+                    sonar_to_beams(
+                        float(r),
+                        angles_rad=ANGLES,
+                        sonar_xy_in_lidar_m=xy,
+                        sonar_yaw_in_lidar_rad=yaw,
+                        fov_rad=math.radians(30),
+                    )
+                    for r in rng.uniform(0.2, 3.5, n)
+                ]
+            )
+            for xy, yaw in SONARS
+        ],
+        axis=1,
+    ).astype(np.float32)
+    return {"lidar_m": lidar, "camera_m": camera, "sonar_beams_m": sb}
+
+
+def row(
+    cfg: NNConfig, mask: np.ndarray, big: dict[str, np.ndarray], one: dict[str, np.ndarray]
+) -> tuple[float, ...]:
+    """The five rates of one network on the ``mask`` beams."""
+    m = TrainedModel(config=cfg, model=build_model(cfg, seed=0).eval())
+    npm = m.to_numpy()
+    xy = [s[0] for s in SONARS]
+    inp = scan_inputs(cfg, **big, angles_rad=ANGLES, sonar_xy_m=xy)
+    sel = {k: (v[:, mask] if v.ndim == 2 else v[:, mask, :]) for k, v in inp.items()}
+    feats = make_features(cfg, **{k: v for k, v in sel.items() if k != "angles_rad"})
+    x = torch.from_numpy(feats.reshape(-1, feats.shape[-1]))
+
+    def batched() -> None:
+        m.fuse(**big, angles_rad=ANGLES, fov_mask=mask, sonar_xy_m=xy)
+
+    def single() -> None:
+        m.fuse(**one, angles_rad=ANGLES, fov_mask=mask, sonar_xy_m=xy)
+
+    def net() -> None:
+        with torch.inference_mode():
+            m.forward_normalised(x)
+
+    def bf16() -> None:
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+            m.forward_normalised(x)
+
+    def single_np() -> None:
+        d = scan_inputs(cfg, **one, angles_rad=ANGLES, sonar_xy_m=xy)
+        s = {k: (v[mask] if v.ndim == 1 else v[mask, :]) for k, v in d.items()}
+        s.pop("angles_rad", None)
+        np.clip(npm(make_features(cfg, **s)), 0, 1)
+
+    return (rate(batched, BATCH), rate(bf16, BATCH), rate(net, BATCH), rate(single, 1),
+            rate(single_np, 1))  # fmt: skip
 
 
 def main() -> None:
     torch.set_num_threads(2)
     torch.set_flush_denormal(True)
     rng = np.random.default_rng(0)
-    head = ("network", "beams", "batched fp32", "batched bf16", "single torch", "single numpy")
-    print("  ".join(f"{h:>13s}" if i else f"{h:26s}" for i, h in enumerate(head)),
-          "  (scans/s, 2 threads)")  # fmt: skip
+    big = scans(rng, BATCH)
+    one = {k: v[0] for k, v in scans(rng, 1).items()}
+    head = ("network", "beams", "batched fp32", "batched bf16", "net fp32", "single torch",
+            "single numpy")  # fmt: skip
+    print("  ".join(f"{h:>12s}" if i else f"{h:26s}" for i, h in enumerate(head)),
+          f"  (scans/s, 2 threads, best of {REPEATS})")  # fmt: skip
     for name, cfg in PRESETS.items():
-        m = TrainedModel(config=cfg, model=build_model(cfg, seed=0).eval())
-        for beams in (BEAMS[name], 360):
-            big = {s: rng.uniform(0.2, 3.5, (256, beams)).astype(np.float32) for s in cfg.inputs}
-            kw_big = {f"{s}_m": v for s, v in big.items()}
-            kw_one = {f"{s}_m": v[0] for s, v in big.items()}
-            feats = make_features(cfg, **kw_big)
-            x_big = torch.from_numpy(feats.reshape(-1, feats.shape[-1]))
-            npm = m.to_numpy()
-
-            def bf16(x: torch.Tensor = x_big, mod: TrainedModel = m) -> None:
-                with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
-                    mod.forward_normalised(x)
-
-            def single_np(
-                mod: TrainedModel = m, kw: dict[str, np.ndarray] = kw_one, net: object = npm
-            ) -> None:
-                np.clip(net(make_features(mod.config, **kw)), 0, 1)  # type: ignore[operator]
-
-            def batched(mod: TrainedModel = m, kw: dict[str, np.ndarray] = kw_big) -> None:
-                mod.predict(**kw)
-
-            def single(mod: TrainedModel = m, kw: dict[str, np.ndarray] = kw_one) -> None:
-                mod.predict(**kw)
-
-            r_b = rate(batched, 256)
-            r_h = rate(bf16, 256)
-            r_s = rate(single, 1)
-            r_n = rate(single_np, 1)
-            print(f"{name:26s}  {beams:13d}  {r_b:13.0f}  {r_h:13.0f}  {r_s:13.0f}  {r_n:13.0f}",
-                  flush=True)  # fmt: skip
+        own = CAMERA if "camera" in cfg.inputs else CONE
+        for mask in (own, np.ones(360, dtype=bool)):
+            rates = row(cfg, mask, big, one)
+            print(f"{name:26s}  {int(mask.sum()):12d}  "
+                  + "  ".join(f"{r:12.0f}" for r in rates), flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ import numpy.typing as npt
 
 from fusion.errors import FusionError
 from fusion.indoor import (
+    INDOOR_SONAR_FILTER,
     SHIPPED_MODELS,
     IndoorFrames,
     beam_materials,
@@ -53,6 +54,8 @@ TRAIN_CONFIGS = {
     "lidar_sonar": "train_lidar_sonar.toml",
     "lidar_camera_sonar": "train_lidar_camera_sonar.toml",
 }
+STUDY_REFERENCE_M = {"lidar": 2.12, "lidar_sonar": 0.036, "lidar_camera_sonar": 0.030}
+"""RMSE the study reported on its real TurtleBot3 runs (its own scenes; not this recording)."""
 MAP_EVERY = 5
 """Log the growing maps to Rerun every this many frames (and at the last)."""
 
@@ -120,6 +123,9 @@ def _table(metrics: Mapping[str, Mapping[str, Any]]) -> str:
             v = row.get(key, math.nan)
             cells.append("-" if v is None or not math.isfinite(float(v)) else f"{float(v):.3f}")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    ref = ", ".join(f"{n} {v:g} m" for n, v in STUDY_REFERENCE_M.items())
+    lines += ["", f"FoV: the beams inside the two sonar cones. The study reported (RMSE, its own "
+              f"real runs, not comparable beam for beam): {ref}."]  # fmt: skip
     return "\n".join(lines)
 
 
@@ -313,9 +319,7 @@ def run_demo(
                                     "iou": sc.iou}  # fmt: skip
                 if name in metrics:
                     metrics[name]["map_iou"] = sc.iou
-        best = min(
-            (n for n in fused if n != "lidar"), key=lambda n: float(metrics[n]["rmse_m"])
-        )
+        best = min((n for n in fused if n != "lidar"), key=lambda n: float(metrics[n]["rmse_m"]))
         _write_fused(src, work / "fused.mcap", frames, fused[best])
         table = _table(metrics)
         doc = {
@@ -325,6 +329,12 @@ def run_demo(
             "strategies": metrics,
             "maps": map_scores,
             "best_strategy": best,
+            "study_reference_rmse_m": STUDY_REFERENCE_M,
+            "sonar_filter": {
+                "window": INDOOR_SONAR_FILTER.window,
+                "q": INDOOR_SONAR_FILTER.q,
+                "r": INDOOR_SONAR_FILTER.r,
+            },
             "fused_mcap": "fused.mcap",
         }
         (work / "metrics.json").write_text(
@@ -345,10 +355,20 @@ def run_demo(
 
 
 @click.command(name="demo")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("out/demo"), show_default=True, help="Output folder.")
-@click.option("--recording", type=click.Path(exists=True, path_type=Path), default=None,
-              help="A recording with ground truth (default: the shipped test recording).")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("out/demo"),
+    show_default=True,
+    help="Output folder.",
+)
+@click.option(
+    "--recording",
+    type=click.Path(exists=True, path_type=Path),
+    default=None,
+    help="A recording with ground truth (default: the shipped test recording).",
+)
 @click.option("--generate", is_flag=True, help="Simulate a fresh test-layout recording.")
 @click.option("--retrain", is_flag=True, help="Train the networks instead of loading them.")
 @click.option("--max-frames", type=int, default=None, help="Only the first N scans.")
@@ -364,4 +384,3 @@ def demo(out_dir: Path, recording: Path | None, generate: bool, retrain: bool,
     click.echo(f"\nbest: {result.metrics['best_strategy']}; wrote {result.out_dir}/ "
                f"(demo.rrd, metrics.json, table.md, maps/, fused.mcap) in "
                f"{result.wall_s:.1f} s")  # fmt: skip
-

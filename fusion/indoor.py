@@ -6,7 +6,11 @@ log-time order, and returns one row per ``/scan`` message (:class:`IndoorFrames`
 * ``lidar_m`` — the raw LiDAR ranges (``0.0`` and anything outside ``[range_min, range_max]``
   means no return, as the LDS-01 driver reports);
 * ``sonar_*_m`` — each sonar's reading *filtered causally* (median window + Kalman,
-  :class:`fusion.sonar.SonarFilter` with the study's defaults), the last filtered value whose
+  :class:`fusion.sonar.SonarFilter` with :data:`INDOOR_SONAR_FILTER`: a median of 5 instead of
+  the study's 15 samples and Kalman process noise 0.4 instead of 0.1 m² — at 15 Hz the study's
+  filter lags about 0.5 s, 11 cm of travel at 0.22 m/s, and holds an object that left the cone
+  for half a second; pass ``sonar_params=SonarFilterParams()`` for the study's filter), the last
+  filtered value whose
   message was logged before the scan; ``sonar_beams_m`` spreads each onto the LiDAR's beams with
   the mount from ``/tf_static`` (``nan`` outside the cone);
 * ``camera_m`` — the newest depth cloud logged before the scan, moved through TF into
@@ -53,6 +57,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FUSION_FOV_RAD",
+    "INDOOR_SONAR_FILTER",
     "PROJECT_ROOT",
     "SHIPPED_MODELS",
     "SHIPPED_RECORDINGS",
@@ -69,6 +74,7 @@ __all__ = [
     "network_mask",
     "predict_frames",
     "rule_scans",
+    "sonar_xy",
     "train_from_spec",
     "train_spec_from_dict",
 ]
@@ -87,6 +93,9 @@ FUSION_FOV_RAD = (-0.75, 0.75)
 """The fusion FoV in ``base_scan``: the depth camera's horizontal view (87°), both sonar cones."""
 
 STRATEGIES = ("lidar", "rule", "lidar_sonar", "lidar_camera_sonar")
+
+INDOOR_SONAR_FILTER = SonarFilterParams(window=5, q=0.4)
+"""The sonar filter of :func:`load_indoor`: a 5-sample median, Kalman process noise 0.4 m²."""
 
 SCAN_TOPIC = "/scan"
 TRUTH_SCAN_TOPIC = "/ground_truth/scan"
@@ -254,14 +263,17 @@ def load_indoor(
     keep_points: bool = True,
     camera_fill_beams: int = 1,
 ) -> IndoorFrames:
-    """Per-scan aligned arrays of an indoor recording (default: the shipped test recording)."""
+    """Per-scan aligned arrays of an indoor recording (default: the shipped test recording).
+
+    ``sonar_params``: the sonar filter (``None``: :data:`INDOOR_SONAR_FILTER`)."""
     from replay.errors import TransformError
     from replay.sources.recording import open_recording
     from replay.tf import TransformBuffer
 
     src = Path(path) if path is not None else default_recording("test")
     tf = TransformBuffer(cache_ns=10**13, extrapolation_tolerance_ns=60_000_000)
-    filters = [SonarFilter(sonar_params), SonarFilter(sonar_params)]
+    params = sonar_params if sonar_params is not None else INDOOR_SONAR_FILTER
+    filters = [SonarFilter(params), SonarFilter(params)]
     sonar_state = np.full((2, 2), np.nan)  # (sonar, raw/filtered)
     sonar_frame = ["sonar_left_link", "sonar_right_link"]
     sonar_fov = [math.radians(30.0), math.radians(30.0)]
@@ -452,13 +464,14 @@ def _fill_gaps(ranges: F32, k: int) -> F32:
     return out
 
 
-def beam_materials(frames: IndoorFrames, layout: str) -> I8:
+def beam_materials(frames: IndoorFrames, layout: str, *, seed: int = 0) -> I8:
     """``(S, B)`` what each truth beam hits in the simulated ``layout``: the index into
     :data:`replay.simulate.indoor.MATERIALS` (``wall, glass, low, mesh``), ``-1`` where the cast
-    from the true pose disagrees with the recorded truth by more than 2 cm (or no truth)."""
+    from the true pose disagrees with the recorded truth by more than 2 cm (or no truth).
+    ``seed``: the simulation seed, which draws the room of the ``random`` layout."""
     from replay.simulate.indoor import IndoorWorld
 
-    world = IndoorWorld.for_layout(layout)
+    world = IndoorWorld.for_layout(layout, seed=seed)
     out = np.full(frames.truth_m.shape, -1, dtype=np.int8)
     angles = frames.angles_rad
     for i in range(frames.n_scans):
@@ -523,25 +536,43 @@ def predict_frames(model: TrainedModel, frames: IndoorFrames) -> F32:
         camera_m=frames.camera_m,
         angles_rad=frames.angles_rad,
         fov_mask=network_mask(frames, model.config),
+        sonar_xy_m=sonar_xy(frames),
     )
+
+
+def sonar_xy(frames: IndoorFrames) -> F64:
+    """``(K, 2)`` the sonars' positions in ``base_scan`` (from ``/tf_static``)."""
+    return np.array([m.xy_m for m in frames.sonar_mounts], dtype=np.float64).reshape(-1, 2)
 
 
 def indoor_dataset(
     frames: Sequence[IndoorFrames], config: NNConfig, *, fov_only: bool = True
 ) -> BeamDataset:
-    """Training rows of several recordings (scan indices made unique across them)."""
-    from fusion.scan_nn import BeamDataset, beam_dataset, cone_min_ranges
+    """Training rows of several recordings (scan indices made unique across them).
+
+    Every input the network takes is computed as :meth:`TrainedModel.fuse` computes it
+    (:func:`fusion.scan_nn.scan_inputs`: the derived ``cone_min``/``ratio`` inputs, neighbour
+    context); the other fields of the rows are ``None`` (derived) or ``nan`` (sensors)."""
+    from fusion.scan_nn import BeamDataset, beam_dataset, cone_min_ranges, scan_inputs
 
     parts: list[BeamDataset] = []
     offset = 0
     for f in frames:
-        cam = f.camera_m if "camera" in config.inputs else None
+        inp = scan_inputs(
+            config, lidar_m=f.lidar_m, sonar_beams_m=f.sonar_beams_m, camera_m=f.camera_m,
+            angles_rad=f.angles_rad, sonar_xy_m=sonar_xy(f),
+        )  # fmt: skip
+        if "cone_min_m" not in inp:  # kept for inspection whether or not the network takes it
+            cam_in = f.camera_m if "camera" in config.inputs else None
+            inp["cone_min_m"] = cone_min_ranges(f.sonar_beams_m, f.lidar_m, cam_in)
         ds = beam_dataset(
             lidar_m=f.lidar_m,
             truth_m=f.truth_m,
             sonar_m=f.sonar_m,
             camera_m=f.camera_m,
-            cone_min_m=cone_min_ranges(f.sonar_beams_m, f.lidar_m, cam),
+            cone_min_m=inp.get("cone_min_m"),
+            ratio_m=inp.get("ratio_m"),
+            context_m=inp.get("context_m"),
             angles_rad=f.angles_rad,
             mask=network_mask(f, config) if fov_only else None,
         )
@@ -549,7 +580,7 @@ def indoor_dataset(
             BeamDataset(
                 lidar_m=ds.lidar_m, sonar_m=ds.sonar_m, camera_m=ds.camera_m,
                 angle_rad=ds.angle_rad, truth_m=ds.truth_m, scan_index=ds.scan_index + offset,
-                cone_min_m=ds.cone_min_m,
+                cone_min_m=ds.cone_min_m, ratio_m=ds.ratio_m, context_m=ds.context_m,
             )
         )  # fmt: skip
         offset += f.n_scans
@@ -557,18 +588,25 @@ def indoor_dataset(
         raise FusionError("no recordings to build a training set from")
 
     def cat(name: str) -> Any:
-        return np.concatenate([getattr(p, name) for p in parts])
+        values = [getattr(p, name) for p in parts]
+        return None if any(v is None for v in values) else np.concatenate(values)
 
     return BeamDataset(
         lidar_m=cat("lidar_m"), sonar_m=cat("sonar_m"), camera_m=cat("camera_m"),
         angle_rad=cat("angle_rad"), truth_m=cat("truth_m"), scan_index=cat("scan_index"),
-        cone_min_m=cat("cone_min_m"),
+        cone_min_m=cat("cone_min_m"), ratio_m=cat("ratio_m"), context_m=cat("context_m"),
     )  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class TrainSpec:
-    """A ``train scan-nn`` configuration (TOML ``[train]``, ``recordings``, ``[[simulate]]``)."""
+    """A ``train scan-nn`` configuration (TOML ``[train]``, ``recordings``, ``[[simulate]]``).
+
+    Each ``[[simulate]]`` table (``layout``, ``duration_s``, ``seed``, ``count``) is a run of the
+    simulator generated into a temporary folder; ``count = N`` stands for N runs with the seeds
+    ``seed … seed + N - 1`` (with ``layout = "random"`` each seed is another room). The ``test``
+    layout is refused: it is held out for evaluation. The validation split is the last
+    ``val_fraction`` of the scans, in the order recordings first, then the simulated runs."""
 
     preset: str
     overrides: Mapping[str, Any]
@@ -619,17 +657,28 @@ def train_spec_from_dict(
     for p in paths:
         if not p.exists():
             raise FusionError(f"{source}: recordings: {p} does not exist")
+    expanded: list[dict[str, Any]] = []
     for sim in sims:
-        extra = sorted(set(sim) - {"layout", "duration_s", "seed"})
+        extra = sorted(set(sim) - {"layout", "duration_s", "seed", "count"})
         if extra:
             raise FusionError(f"{source}: simulate: unknown keys {extra}")
+        if str(sim.get("layout", "train")) == "test":
+            raise FusionError(f"{source}: simulate: the test layout is held out of training")
+        count = int(sim.get("count", 1))
+        if count < 1:
+            raise FusionError(f"{source}: simulate: count must be >= 1, got {count}")
+        first = int(sim.get("seed", 0))
+        for k in range(count):
+            run = {key: v for key, v in sim.items() if key != "count"}
+            run["seed"] = first + k
+            expanded.append(run)
     if "out" not in train_doc:
         raise FusionError(f"{source}: train.out: the model path is required")
     spec = TrainSpec(
         preset=str(train_doc.get("preset", "lidar-sonar")),
         overrides=overrides,
         recordings=paths,
-        simulate=tuple(dict(s) for s in sims),
+        simulate=tuple(expanded),
         out=(base / str(train_doc["out"])).resolve(),
         threads=int(train_doc.get("threads", 2)),
         source=source,

@@ -42,6 +42,7 @@ __all__ = [
     "as_scan",
     "fuse_rule",
     "sonar_beams_for_scan",
+    "sonar_poses_for_scan",
 ]
 
 F32 = npt.NDArray[np.float32]
@@ -83,25 +84,23 @@ def as_scan(obj: Any, stamp_ns: int | None = None) -> Scan:
         raise FusionError(f"not a scan: {type(msg).__name__} ({err})") from err
 
 
-def sonar_beams_for_scan(
+def sonar_poses_for_scan(
     scan: Scan,
     readings: Sequence[RangeReading | None],
     mounts: Sequence[SonarMount],
     frame: ModuleFrame | None = None,
-) -> list[F32]:
-    """Each reading spread onto ``scan``'s beams (``nan`` outside the cone / missing reading).
-
-    The mount comes from ``frame.tf`` (pose of the reading's frame in the scan's frame) when
-    there is one, else from ``mounts``.
-    """
-    out: list[F32] = []
-    angles = scan.angles_rad
+) -> list[tuple[tuple[float, float], float]]:
+    """Each sonar's ``(xy_m, yaw_rad)`` in ``scan``'s frame: from ``frame.tf`` (pose of the
+    reading's frame) when there is one, else from ``mounts``."""
+    out: list[tuple[tuple[float, float], float]] = []
     for reading, mount in zip(readings, mounts, strict=True):
-        if reading is None:
-            out.append(np.full(angles.shape, np.nan, dtype=np.float32))
-            continue
         xy, yaw = mount.xy_m, mount.yaw_rad
-        if frame is not None and frame.tf is not None and reading.frame_id != scan.frame_id:
+        if (
+            reading is not None
+            and frame is not None
+            and frame.tf is not None
+            and reading.frame_id != scan.frame_id
+        ):
             from replay.errors import TransformError
 
             try:
@@ -112,6 +111,28 @@ def sonar_beams_for_scan(
                 xy = (float(pose.translation_m[0]), float(pose.translation_m[1]))
                 axis = rotation_matrix(pose.rotation_xyzw)[:, 0]
                 yaw = math.atan2(float(axis[1]), float(axis[0]))
+        out.append((xy, yaw))
+    return out
+
+
+def sonar_beams_for_scan(
+    scan: Scan,
+    readings: Sequence[RangeReading | None],
+    mounts: Sequence[SonarMount],
+    frame: ModuleFrame | None = None,
+) -> list[F32]:
+    """Each reading spread onto ``scan``'s beams (``nan`` outside the cone / missing reading).
+
+    The mount comes from ``frame.tf`` (pose of the reading's frame in the scan's frame) when
+    there is one, else from ``mounts`` (:func:`sonar_poses_for_scan`).
+    """
+    out: list[F32] = []
+    angles = scan.angles_rad
+    poses = sonar_poses_for_scan(scan, readings, mounts, frame)
+    for reading, mount, (xy, yaw) in zip(readings, mounts, poses, strict=True):
+        if reading is None:
+            out.append(np.full(angles.shape, np.nan, dtype=np.float32))
+            continue
         fov = mount.fov_rad if mount.fov_rad is not None else reading.field_of_view_rad
         out.append(
             sonar_to_beams(

@@ -15,6 +15,21 @@ can tell "the sonar hears something the LiDAR/camera do not see" (glass, a low b
 below the cone minimum) from "the sonar hears what the LiDAR already sees elsewhere in the cone"
 (sonar ≈ cone minimum), which the study's per-beam inputs cannot.
 
+``ratio`` is a second derived input (our defaults): the glass-ratio prediction. A glass panel
+usually stands parallel to a wall behind it, which the LiDAR (and the camera) see through the
+glass. With ``d_s`` the sonar's range (from the sonar) and ``d_w`` the distance from the sonar to
+the nearest point the LiDAR/camera see in its cone (point ``p*``, direction ``n = (p* - s) / d_w``
+from the sonar at ``s``), a line parallel to that wall at the sonar's distance lies at
+``c_g = d_s + n·s`` from the LiDAR origin, the wall at ``c_w = d_w + n·s``, so a beam that sees the
+wall at range ``r`` crosses the glass at ``r · c_g / c_w`` (:func:`ratio_ranges`; the sonar's offset
+from the LiDAR origin is the ``n·s`` term). Where the sonar hears nothing (``inf``) it is the
+beam's own range; ``nan`` where the beam sees nothing or the cone holds no point.
+
+``context_beams = k`` adds neighbour context: the normalised LiDAR (and, when the network takes
+it, camera) ranges of the ``k`` beams on either side (``<sensor>_ctx-k … _ctx+k``, 0.0 missing;
+the scan wraps when it covers a full turn, :func:`neighbour_ranges`), so a per-beam network can
+see edges and slopes of what surrounds the beam.
+
 With ``use_angle`` the beam's ``cos`` and ``sin`` follow. The target is the ground-truth range
 clipped to ``[0, range_max_m]`` (``inf`` → ``range_max_m``), in the same units; beams whose truth
 is ``nan`` are not trained on. The network outputs the fused range in those units, which
@@ -45,12 +60,15 @@ from fusion.rule import (
     SonarMount,
     as_scan,
     sonar_beams_for_scan,
+    sonar_poses_for_scan,
 )
 
 if TYPE_CHECKING:
     import torch
 
 __all__ = [
+    "CONTEXT_SENSORS",
+    "DERIVED",
     "FORMAT",
     "FORMAT_VERSION",
     "PRESETS",
@@ -64,15 +82,23 @@ __all__ = [
     "beam_dataset",
     "build_model",
     "cone_min_ranges",
+    "context_sensors",
     "feature_names",
     "make_features",
+    "neighbour_ranges",
+    "ratio_ranges",
+    "scan_inputs",
     "train",
 ]
 
 F32 = npt.NDArray[np.float32]
 I64 = npt.NDArray[np.int64]
 
-SENSORS = ("lidar", "sonar", "camera", "cone_min")
+SENSORS = ("lidar", "sonar", "camera", "cone_min", "ratio")
+DERIVED = ("cone_min", "ratio")
+"""Inputs computed from the others (need ``sonar``)."""
+CONTEXT_SENSORS = ("lidar", "camera")
+"""Sensors whose neighbour beams ``context_beams`` adds (those among the inputs)."""
 FORMAT = "fusion-replay/scan-nn"
 FORMAT_VERSION = 1
 
@@ -99,14 +125,19 @@ class NNConfig:
     """``constant`` or ``cosine`` (decays to 5 % of ``lr`` over the epochs)."""
     keep_best: bool = False
     """Restore the epoch with the lowest validation loss at the end."""
+    context_beams: int = 0
+    """Neighbour context: the LiDAR/camera ranges of this many beams on either side."""
 
     def validate(self) -> None:
         if not self.inputs or any(s not in SENSORS for s in self.inputs):
             raise ModelError(f"inputs must be a non-empty subset of {SENSORS}, got {self.inputs}")
         if len(set(self.inputs)) != len(self.inputs):
             raise ModelError(f"inputs repeat a sensor: {self.inputs}")
-        if "cone_min" in self.inputs and "sonar" not in self.inputs:
-            raise ModelError("cone_min needs 'sonar' among the inputs")
+        for d in DERIVED:
+            if d in self.inputs and "sonar" not in self.inputs:
+                raise ModelError(f"{d} needs 'sonar' among the inputs")
+        if self.context_beams < 0:
+            raise ModelError(f"context_beams must be >= 0, got {self.context_beams}")
         if self.residual and "lidar" not in self.inputs:
             raise ModelError("residual needs 'lidar' among the inputs")
         if any(h <= 0 for h in self.hidden):
@@ -149,27 +180,29 @@ PRESETS: Mapping[str, NNConfig] = {
     "study-lidar-camera-sonar": NNConfig(
         inputs=("lidar", "camera", "sonar"), hidden=(80,) * 50, epochs=150, lr=1e-3, batch_size=256
     ),
-    # Our defaults: the cone_min input, shallower, residual on the LiDAR, cosine decay,
-    # best-validation checkpoint.
+    # Our defaults: the derived cone_min and ratio inputs, neighbour context (3 beams either
+    # side), shallower, residual on the LiDAR, cosine decay, best-validation checkpoint.
     "lidar-sonar": NNConfig(
-        inputs=("lidar", "sonar", "cone_min"),
+        inputs=("lidar", "sonar", "cone_min", "ratio"),
         hidden=(64, 64, 64),
-        epochs=40,
+        epochs=30,
         lr=3e-3,
         batch_size=1024,
         residual=True,
         lr_schedule="cosine",
         keep_best=True,
+        context_beams=3,
     ),
     "lidar-camera-sonar": NNConfig(
-        inputs=("lidar", "camera", "sonar", "cone_min"),
-        hidden=(96, 96, 96, 96),
-        epochs=40,
+        inputs=("lidar", "camera", "sonar", "cone_min", "ratio"),
+        hidden=(96, 96, 96),
+        epochs=30,
         lr=3e-3,
         batch_size=1024,
         residual=True,
         lr_schedule="cosine",
         keep_best=True,
+        context_beams=3,
     ),
 }
 
@@ -178,9 +211,43 @@ def feature_names(config: NNConfig) -> tuple[str, ...]:
     names: list[str] = []
     for s in config.inputs:
         names += [f"{s}_range", f"{s}_valid"]
+    for s in context_sensors(config):
+        names += [f"{s}_ctx{j:+d}" for j in _offsets(config.context_beams)]
     if config.use_angle:
         names += ["angle_cos", "angle_sin"]
     return tuple(names)
+
+
+def context_sensors(config: NNConfig) -> tuple[str, ...]:
+    """The sensors whose neighbour beams are features (none when ``context_beams`` is 0)."""
+    if config.context_beams <= 0:
+        return ()
+    return tuple(s for s in CONTEXT_SENSORS if s in config.inputs)
+
+
+def _offsets(k: int) -> list[int]:
+    return [*range(-k, 0), *range(1, k + 1)]
+
+
+def neighbour_ranges(scans_m: npt.ArrayLike, k: int, *, wrap: bool = True) -> F32:
+    """``(..., B, 2k)`` the ranges of the beams at offsets ``-k … -1, +1 … +k`` of each beam of
+    scans ``(..., B)`` (``wrap``: the scan is a full turn; else ``nan`` past its ends)."""
+    a = np.asarray(scans_m, dtype=np.float32)
+    b = a.shape[-1]
+    cols: list[F32] = []
+    for j in _offsets(k):
+        if wrap:
+            cols.append(np.roll(a, -j, axis=-1))
+        else:
+            shifted = np.full_like(a, np.nan)
+            if 0 < j < b:
+                shifted[..., : b - j] = a[..., j:]
+            elif -b < j < 0:
+                shifted[..., -j:] = a[..., : b + j]
+            cols.append(shifted)
+    if not cols:
+        return np.zeros((*a.shape, 0), dtype=np.float32)
+    return np.stack(cols, axis=-1)
 
 
 def _norm(r: npt.ArrayLike, range_max_m: float) -> tuple[F32, F32]:
@@ -197,10 +264,17 @@ def make_features(
     sonar_m: npt.ArrayLike | None = None,
     camera_m: npt.ArrayLike | None = None,
     cone_min_m: npt.ArrayLike | None = None,
+    ratio_m: npt.ArrayLike | None = None,
+    context_m: npt.ArrayLike | None = None,
     angles_rad: npt.ArrayLike | None = None,
 ) -> F32:
-    """Features ``(..., F) float32`` of beams of any shape (``(B,)``, ``(S, B)``, ``(N,)``)."""
-    given = {"lidar": lidar_m, "sonar": sonar_m, "camera": camera_m, "cone_min": cone_min_m}
+    """Features ``(..., F) float32`` of beams of any shape (``(B,)``, ``(S, B)``, ``(N,)``).
+
+    ``context_m`` is ``(..., C)``: the neighbour ranges of :func:`context_sensors` in that order
+    (:func:`neighbour_ranges` of each, concatenated); required when the network has context.
+    """
+    given = {"lidar": lidar_m, "sonar": sonar_m, "camera": camera_m, "cone_min": cone_min_m,
+             "ratio": ratio_m}  # fmt: skip
     shape: tuple[int, ...] | None = None
     for v in given.values():
         if v is not None:
@@ -215,6 +289,15 @@ def make_features(
         if arr.shape != shape:
             raise FusionError(f"{s} ranges have shape {arr.shape}, expected {shape}")
         cols += list(_norm(arr, config.range_max_m))
+    n_ctx = len(context_sensors(config)) * 2 * config.context_beams
+    if n_ctx:
+        if context_m is None:
+            raise FusionError("this network uses neighbour context: pass context_m")
+        ctx = np.asarray(context_m, dtype=np.float32)
+        if ctx.shape != (*shape, n_ctx):
+            raise FusionError(f"context has shape {ctx.shape}, expected {(*shape, n_ctx)}")
+        value = _norm(ctx, config.range_max_m)[0]
+        cols += [value[..., j] for j in range(n_ctx)]
     if config.use_angle:
         if angles_rad is None:
             raise FusionError("this network uses the beam angle: pass angles_rad")
@@ -226,8 +309,9 @@ def make_features(
 def target_from_truth(truth_m: npt.ArrayLike, range_max_m: float) -> F32:
     """Normalised target: truth clipped to ``[0, range_max_m]`` / ``range_max_m`` (nan stays)."""
     t = np.asarray(truth_m, dtype=np.float32)
-    return (np.clip(np.nan_to_num(t, nan=np.nan, posinf=range_max_m), 0, range_max_m)
-            / range_max_m).astype(np.float32)
+    return (
+        np.clip(np.nan_to_num(t, nan=np.nan, posinf=range_max_m), 0, range_max_m) / range_max_m
+    ).astype(np.float32)
 
 
 def cone_min_ranges(per_sonar_beams: npt.ArrayLike, *others_m: npt.ArrayLike | None) -> F32:
@@ -259,6 +343,133 @@ def cone_min_ranges(per_sonar_beams: npt.ArrayLike, *others_m: npt.ArrayLike | N
     return np.where(cone.any(axis=-2), value, np.nan).astype(np.float32)
 
 
+def _pick_sonar(sb: F32, per_sonar: F32) -> F32:
+    """Per beam, the value ``per_sonar (..., K, B)`` of the sonar whose reading ``sb (..., K, B)``
+    is nearest on it (as :func:`cone_min_ranges`); ``nan`` outside every cone."""
+    cone = ~np.isnan(sb)
+    ranges = np.where(cone, np.where(np.isposinf(sb), 1e20, sb), 1e30)
+    pick = np.argmin(ranges, axis=-2)
+    value = np.take_along_axis(per_sonar, pick[..., None, :], axis=-2)[..., 0, :]
+    return np.where(cone.any(axis=-2), value, np.nan).astype(np.float32)
+
+
+def ratio_ranges(
+    per_sonar_beams: npt.ArrayLike,
+    *others_m: npt.ArrayLike | None,
+    angles_rad: npt.ArrayLike,
+    sonar_xy_m: npt.ArrayLike | None = None,
+) -> F32:
+    """The ``ratio`` input ``(..., B) float32`` (see the module docstring).
+
+    ``per_sonar_beams`` ``(..., K, B)`` as in :func:`cone_min_ranges`; ``others_m`` the range
+    sensors that see through glass ``(..., B)``, in priority order: a beam's background is the
+    first one's valid range (the LiDAR; the camera, whose rare glass returns would spoil it,
+    only where the LiDAR has none);
+    ``angles_rad`` ``(B,)`` the beam directions and ``sonar_xy_m`` ``(K, 2)`` the sonars' positions
+    in the scan frame (``None``: at the origin).
+    """
+    sb = np.asarray(per_sonar_beams, dtype=np.float32)
+    k_sonars, b = sb.shape[-2], sb.shape[-1]
+    xy = (
+        np.zeros((k_sonars, 2))
+        if sonar_xy_m is None
+        else np.asarray(sonar_xy_m, dtype=np.float64).reshape(k_sonars, 2)
+    )
+    ang = np.asarray(angles_rad, dtype=np.float64).reshape(b)
+    bg = np.full((*sb.shape[:-2], b), np.inf, dtype=np.float64)
+    for o in others_m:  # the first sensor with a valid range on the beam
+        if o is None:
+            continue
+        a = np.asarray(o, dtype=np.float64)
+        ok = np.isfinite(a) & (a > 0)
+        bg = np.where(np.isinf(bg) & ok, a, bg)
+    seen = np.isfinite(bg)
+    px = np.where(seen, bg, 0.0) * np.cos(ang)  # (..., B)
+    py = np.where(seen, bg, 0.0) * np.sin(ang)
+    per = np.full(sb.shape, np.nan, dtype=np.float32)
+    for k in range(k_sonars):
+        cone = ~np.isnan(sb[..., k, :])
+        sx, sy = float(xy[k, 0]), float(xy[k, 1])
+        dist = np.where(cone & seen, np.hypot(px - sx, py - sy), np.inf)
+        j = np.argmin(dist, axis=-1)[..., None]
+        d_w = np.take_along_axis(dist, j, axis=-1)[..., 0]
+        safe_w = np.where(np.isfinite(d_w) & (d_w > 1e-6), d_w, 1.0)
+        n_s = (
+            (np.take_along_axis(px, j, axis=-1)[..., 0] - sx) * sx
+            + (np.take_along_axis(py, j, axis=-1)[..., 0] - sy) * sy
+        ) / safe_w
+        # the sonar's own range: the beams carry the distance from the LiDAR to the echo arc
+        t = sb[..., k, :].astype(np.float64)
+        fin = cone & np.isfinite(t)
+        tt = np.where(fin, t, 0.0)
+        own = np.where(fin, np.hypot(tt * np.cos(ang) - sx, tt * np.sin(ang) - sy), -np.inf)
+        own = np.where(cone & np.isposinf(t), np.inf, own)
+        d_s = np.max(own, axis=-1)
+        d_s = np.where(np.isneginf(d_s), np.nan, d_s)
+        c_w = np.maximum(d_w + n_s, 1e-3)
+        scale = np.where(np.isposinf(d_s), 1.0, np.maximum(d_s + n_s, 0.0) / c_w)
+        scale = np.where(np.isfinite(d_w) & (d_w > 1e-6), scale, np.nan)
+        value = np.where(seen, bg, np.nan) * scale[..., None]
+        per[..., k, :] = np.where(cone, value, np.nan)
+    return _pick_sonar(sb, per)
+
+
+def scan_inputs(
+    config: NNConfig,
+    *,
+    lidar_m: npt.ArrayLike,
+    sonar_beams_m: npt.ArrayLike | None = None,
+    camera_m: npt.ArrayLike | None = None,
+    angles_rad: npt.ArrayLike | None = None,
+    sonar_xy_m: npt.ArrayLike | None = None,
+) -> dict[str, F32]:
+    """Per-beam inputs of a network from raw scans ``(..., B)``: the keyword arguments of
+    :func:`make_features` / :meth:`TrainedModel.predict` (``lidar_m``, ``sonar_m`` …,
+    ``context_m`` ``(..., B, C)``), for every beam; index them with a beam mask to keep some.
+
+    ``sonar_beams_m`` ``(..., K, B)``: each sonar on the beams (``nan`` outside its cone); the
+    sonar input is their :func:`fusion.sonar.combine_beams`. ``angles_rad`` ``(B,)`` is needed by
+    ``ratio`` and ``use_angle`` networks, ``sonar_xy_m`` ``(K, 2)`` by ``ratio``.
+    """
+    lidar = np.asarray(lidar_m, dtype=np.float32)
+    b = lidar.shape[-1]
+    uses = config.inputs
+    out: dict[str, F32] = {"lidar_m": lidar}
+    cam = None
+    if "camera" in uses and camera_m is not None:
+        cam = np.asarray(camera_m, dtype=np.float32)
+        out["camera_m"] = cam
+    if "sonar" in uses:
+        if sonar_beams_m is None:
+            sb = np.full((*lidar.shape[:-1], 1, b), np.nan, dtype=np.float32)
+        else:
+            sb = np.asarray(sonar_beams_m, dtype=np.float32)
+        out["sonar_m"] = _combine_last(sb)
+        if "cone_min" in uses:
+            out["cone_min_m"] = cone_min_ranges(sb, lidar, cam)
+        if "ratio" in uses:
+            if angles_rad is None:
+                raise FusionError("the ratio input needs the beam angles: pass angles_rad")
+            xy = sonar_xy_m if sonar_beams_m is not None else None
+            out["ratio_m"] = ratio_ranges(sb, lidar, cam, angles_rad=angles_rad, sonar_xy_m=xy)
+    sensors = context_sensors(config)
+    if sensors:
+        wrap = True
+        if angles_rad is not None and b > 1:
+            a = np.asarray(angles_rad, dtype=np.float64)
+            wrap = abs((a[1] - a[0]) * b - 2 * math.pi) < 1e-3
+        parts = []
+        for s in sensors:
+            src = lidar if s == "lidar" else cam
+            if src is None:
+                src = np.full(lidar.shape, np.nan, dtype=np.float32)
+            parts.append(neighbour_ranges(src, config.context_beams, wrap=wrap))
+        out["context_m"] = np.concatenate(parts, axis=-1)
+    if angles_rad is not None:
+        out["angles_rad"] = np.broadcast_to(np.asarray(angles_rad, dtype=np.float32), lidar.shape)
+    return out
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class BeamDataset:
     """Per-beam training rows: ``(N,)`` ranges per sensor (``nan`` missing), truth, scan index."""
@@ -271,6 +482,10 @@ class BeamDataset:
     scan_index: I64
     cone_min_m: F32 | None = None
     """``None``: not computed (a network with the ``cone_min`` input cannot train on it)."""
+    ratio_m: F32 | None = None
+    """``None``: not computed (needed by the ``ratio`` input)."""
+    context_m: F32 | None = None
+    """``(N, C)`` neighbour ranges (:func:`scan_inputs`); needed with ``context_beams``."""
 
     def __len__(self) -> int:
         return int(self.truth_m.shape[0])
@@ -285,6 +500,8 @@ def beam_dataset(
     cone_min_m: npt.ArrayLike | None = None,
     angles_rad: npt.ArrayLike | None = None,
     mask: npt.ArrayLike | None = None,
+    ratio_m: npt.ArrayLike | None = None,
+    context_m: npt.ArrayLike | None = None,
 ) -> BeamDataset:
     """Rows from aligned per-scan arrays ``(S, B)`` (sonar/camera: per beam, ``nan`` where unseen).
 
@@ -318,6 +535,10 @@ def beam_dataset(
         truth_m=truth[rows, cols],
         scan_index=rows.astype(np.int64),
         cone_min_m=None if cone_min_m is None else opt(cone_min_m)[rows, cols],
+        ratio_m=None if ratio_m is None else opt(ratio_m)[rows, cols],
+        context_m=None
+        if context_m is None
+        else np.asarray(context_m, dtype=np.float32).reshape(s, b, -1)[rows, cols],
     )
 
 
@@ -402,13 +623,15 @@ class TrainedModel:
         camera_m: npt.ArrayLike | None = None,
         cone_min_m: npt.ArrayLike | None = None,
         angles_rad: npt.ArrayLike | None = None,
+        ratio_m: npt.ArrayLike | None = None,
+        context_m: npt.ArrayLike | None = None,
     ) -> F32:
         """Fused ranges in metres, same shape as the inputs (``(B,)`` or ``(S, B)``), batched."""
         import torch
 
         x = make_features(
             self.config, lidar_m=lidar_m, sonar_m=sonar_m, camera_m=camera_m,
-            cone_min_m=cone_min_m, angles_rad=angles_rad,
+            cone_min_m=cone_min_m, ratio_m=ratio_m, context_m=context_m, angles_rad=angles_rad,
         )  # fmt: skip
         self.model.eval()
         with torch.inference_mode():
@@ -424,45 +647,35 @@ class TrainedModel:
         camera_m: npt.ArrayLike | None = None,
         angles_rad: npt.ArrayLike | None = None,
         fov_mask: npt.ArrayLike | None = None,
+        sonar_xy_m: npt.ArrayLike | None = None,
     ) -> F32:
         """Fused scans ``(..., B)`` from raw per-scan inputs, evaluating only ``fov_mask`` beams.
 
         ``sonar_beams_m`` is ``(..., K, B)`` (each sonar on the beams, ``nan`` outside its cone);
-        the sonar input is their :func:`fusion.sonar.combine_beams`, ``cone_min`` is derived from
-        them. Beams outside ``fov_mask`` (``(B,)`` bool; ``None``: all) are not evaluated: there
+        the sonar input is their :func:`fusion.sonar.combine_beams`, ``cone_min`` and ``ratio``
+        are derived from them (:func:`scan_inputs`; ``sonar_xy_m`` ``(K, 2)``: the sonars'
+        positions in the scan frame, for ``ratio``). Beams outside ``fov_mask`` (``(B,)`` bool;
+        ``None``: all) are not evaluated: there
         only the LiDAR sees, so its valid ranges pass through (``nan`` where it has no return).
         This is what makes the big network fast: the fusion FoV is about a quarter of the scan.
         """
         lidar = np.asarray(lidar_m, dtype=np.float32)
         b = lidar.shape[-1]
-        fov = (
-            np.ones(b, dtype=bool) if fov_mask is None else np.asarray(fov_mask, dtype=bool)
-        )
+        fov = np.ones(b, dtype=bool) if fov_mask is None else np.asarray(fov_mask, dtype=bool)
         if fov.shape != (b,):
             raise FusionError(f"fov_mask has shape {fov.shape}, expected ({b},)")
-        uses = self.config.inputs
-        sonar = cone = None
-        if "sonar" in uses:
-            if sonar_beams_m is None:
-                sb = np.full((*lidar.shape[:-1], 1, b), np.nan, dtype=np.float32)
-            else:
-                sb = np.asarray(sonar_beams_m, dtype=np.float32)
-            sonar = _combine_last(sb)[..., fov]
-            if "cone_min" in uses:
-                cam = camera_m if "camera" in uses else None
-                cone = cone_min_ranges(sb, lidar, cam)[..., fov]
-        camera = None
-        if "camera" in uses and camera_m is not None:
-            camera = np.asarray(camera_m, dtype=np.float32)[..., fov]
-        angles = None if angles_rad is None else np.asarray(angles_rad, dtype=np.float64)[fov]
         out = np.where(
             (lidar > 0) & np.isfinite(lidar) & (lidar <= self.config.range_max_m), lidar, np.nan
         ).astype(np.float32)
         if fov.any():
-            out[..., fov] = self.predict(
-                lidar_m=lidar[..., fov], sonar_m=sonar, camera_m=camera, cone_min_m=cone,
-                angles_rad=angles,
+            inputs = scan_inputs(
+                self.config, lidar_m=lidar, sonar_beams_m=sonar_beams_m, camera_m=camera_m,
+                angles_rad=angles_rad, sonar_xy_m=sonar_xy_m,
             )  # fmt: skip
+            picked = {
+                k: (v[..., fov, :] if k == "context_m" else v[..., fov]) for k, v in inputs.items()
+            }
+            out[..., fov] = self.predict(**picked)
         return out
 
     def forward_normalised(self, x: torch.Tensor) -> torch.Tensor:
@@ -568,6 +781,10 @@ def train(
         raise ModelError("the training set is empty")
     if "cone_min" in config.inputs and dataset.cone_min_m is None:
         raise ModelError("this network takes cone_min: build the dataset with cone_min_m")
+    if "ratio" in config.inputs and dataset.ratio_m is None:
+        raise ModelError("this network takes ratio: build the dataset with ratio_m")
+    if context_sensors(config) and dataset.context_m is None:
+        raise ModelError("this network uses neighbour context: build the dataset with context_m")
     prev_threads = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(threads)
@@ -578,6 +795,8 @@ def train(
             sonar_m=dataset.sonar_m,
             camera_m=dataset.camera_m,
             cone_min_m=dataset.cone_min_m,
+            ratio_m=dataset.ratio_m,
+            context_m=dataset.context_m,
             angles_rad=dataset.angle_rad,
         )
         y_all = target_from_truth(dataset.truth_m, config.range_max_m)
@@ -693,15 +912,10 @@ class ScanNNModule:
             return {}
         scan = as_scan(lidar, frame.stamp_ns)
         sonar_beams = None
+        readings = [frame.get("sonar_left"), frame.get("sonar_right")]
+        mounts = [self.params.sonar_left, self.params.sonar_right]
         if "sonar" in self.model.config.inputs:
-            sonar_beams = np.stack(
-                sonar_beams_for_scan(
-                    scan,
-                    [frame.get("sonar_left"), frame.get("sonar_right")],
-                    [self.params.sonar_left, self.params.sonar_right],
-                    frame,
-                )
-            )
+            sonar_beams = np.stack(sonar_beams_for_scan(scan, readings, mounts, frame))
         camera = None
         if "camera" in self.model.config.inputs and frame.get("camera") is not None:
             camera = as_scan(frame.get("camera")).ranges_m
@@ -714,6 +928,7 @@ class ScanNNModule:
             camera_m=camera,
             angles_rad=scan.angles_rad,
             fov_mask=beams_in_fov(scan.angles_rad, self.params.fov_rad),
+            sonar_xy_m=[xy for xy, _yaw in sonar_poses_for_scan(scan, readings, mounts, frame)],
         )
         return {
             "fused": Scan(

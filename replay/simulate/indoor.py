@@ -80,6 +80,7 @@ __all__ = [
     "SimulationSummary",
     "Trajectory",
     "plan_trajectory",
+    "random_world",
     "simulate_indoor",
     "write_map",
 ]
@@ -87,7 +88,7 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 Material = Literal["wall", "glass", "low", "mesh"]
 SensorKind = Literal["lidar", "sonar", "camera", "truth"]
-Layout = Literal["train", "test"]
+Layout = Literal["train", "test", "random"]
 Format = Literal["mcap", "bag"]
 
 MATERIALS: tuple[Material, ...] = ("wall", "glass", "low", "mesh")
@@ -277,12 +278,12 @@ class IndoorWorld:
         self.materials = np.array([MATERIALS.index(s.material) for s in self.segments])
 
     @classmethod
-    def for_layout(cls, layout: str) -> IndoorWorld:
-        """The ``train`` or ``test`` layout."""
+    def for_layout(cls, layout: str, *, seed: int = 0) -> IndoorWorld:
+        """The ``train`` or ``test`` layout, or the ``random`` room drawn from ``seed``."""
         factory = LAYOUTS.get(layout)
         if factory is None:
             raise SimulationError(f"unknown layout {layout!r} (choose from {', '.join(LAYOUTS)})")
-        return factory()
+        return factory(seed)
 
     def mask(self, material: Material) -> npt.NDArray[np.bool_]:
         """Which segments are of ``material``."""
@@ -495,7 +496,175 @@ def _test_world() -> IndoorWorld:
     )
 
 
-LAYOUTS: Mapping[str, Callable[[], IndoorWorld]] = {"train": _train_world, "test": _test_world}
+def _point_segment_distance(points_xy: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """(N,) distance from each point to the segment ``a``–``b``."""
+    e = b - a
+    u = np.clip(((points_xy - a) @ e) / max(float(e @ e), 1e-12), 0.0, 1.0)
+    return np.asarray(np.linalg.norm(points_xy - (a + u[:, None] * e), axis=1))
+
+
+def random_world(seed: int) -> IndoorWorld:
+    """A randomised training room (layout ``random``; the room is drawn from ``seed``).
+
+    A room of random size (6.5-10 m × 5-8 m) with a rectangular waypoint loop 1.2-1.8 m inside
+    its walls (either direction, random start leg), and, drawn at random and kept only where the
+    robot's planned path stays clear of them (robot radius + 8 cm):
+
+    * glass panels in front of walls (0.2-1.1 m before them, 60 % parallel, else turned up to
+      ±23°), mostly where a leg of the loop heads; most walls get one, some two;
+    * a glass box inside the loop (each side glass with probability 0.75, else wall), sometimes
+      a free-standing oblique glass panel instead or as well;
+    * 2-5 low boxes (10 cm tall) ahead of and beside the legs;
+    * 0-2 mesh curtains, 0-1 pillar.
+
+    The ``train`` and ``test`` layouts are fixed rooms, unaffected by this; ``test`` is never
+    drawn (it is a different room). Deterministic for a seed.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([0x1D00, seed]))
+    width = float(rng.uniform(6.5, 10.0))
+    height = float(rng.uniform(5.0, 8.0))
+    inset = float(rng.uniform(1.2, min(1.8, height / 2 - 1.0)))
+    x0, y0, x1, y1 = inset, inset, width - inset, height - inset
+    corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+    if rng.random() < 0.5:
+        corners = corners[::-1]
+    start = int(rng.integers(4))
+    corners = corners[start:] + corners[:start]
+    first, second = np.array(corners[0]), np.array(corners[1])
+    mid = (float(first[0] + second[0]) / 2, float(first[1] + second[1]) / 2)
+    waypoints = [mid, *corners[1:], corners[0]]
+    probe = IndoorWorld(
+        name="random",
+        segments=[_seg(0.0, 0.0, 1.0, 0.0, "wall")],
+        bounds_m=(0.0, 0.0, width, height),
+        waypoints_xy=waypoints,
+    )
+    perimeter = 2 * (x1 - x0) + 2 * (y1 - y0)
+    path = plan_trajectory(probe, duration_s=perimeter / 0.15).xy
+    clear_m = ROBOT_RADIUS_M + 0.08
+
+    def free(segs: Sequence[Segment]) -> bool:
+        return all(
+            float(np.min(_point_segment_distance(path, np.array(s.start_xy), np.array(s.end_xy))))
+            > clear_m
+            and all(0.02 <= v <= lim - 0.02 for v, lim in zip(
+                (*s.start_xy, *s.end_xy), (width, height, width, height), strict=True))
+            for s in segs
+        )  # fmt: skip
+
+    segments = [
+        _seg(0.0, 0.0, width, 0.0, "wall"),
+        _seg(width, 0.0, width, height, "wall"),
+        _seg(width, height, 0.0, height, "wall"),
+        _seg(0.0, height, 0.0, 0.0, "wall"),
+    ]
+    filled: list[tuple[float, float, float, float]] = []
+
+    def place(segs: Sequence[Segment], box: tuple[float, float, float, float] | None) -> bool:
+        if not free(segs):
+            return False
+        segments.extend(segs)
+        if box is not None:
+            filled.append(box)
+        return True
+
+    def panel(center: FloatArray, direction: float, length: float, material: Material) -> Segment:
+        half = 0.5 * length * np.array([math.cos(direction), math.sin(direction)])
+        a, b = center - half, center + half
+        return _seg(float(a[0]), float(a[1]), float(b[0]), float(b[1]), material)
+
+    # glass in front of the walls: (point on the wall, direction along it, inward normal)
+    walls = [  # (start, unit vector along, inward normal, length)
+        (np.array([0.0, 0.0]), np.array([1.0, 0.0]), np.array([0.0, 1.0]), width),
+        (np.array([width, 0.0]), np.array([0.0, 1.0]), np.array([-1.0, 0.0]), height),
+        (np.array([0.0, height]), np.array([1.0, 0.0]), np.array([0.0, -1.0]), width),
+        (np.array([0.0, 0.0]), np.array([0.0, 1.0]), np.array([1.0, 0.0]), height),
+    ]
+    for w_start, w_dir, inward, span in walls:
+        along = math.atan2(float(w_dir[1]), float(w_dir[0]))
+        for _k in range(int(rng.choice([0, 1, 1, 2]))):
+            for _try in range(8):
+                offset = float(rng.uniform(0.2, min(1.1, inset - clear_m - 0.05)))
+                turn = 0.0 if rng.random() < 0.6 else float(rng.uniform(-0.4, 0.4))
+                length = float(rng.uniform(1.0, min(3.0, span - 1.0)))
+                if rng.random() < 0.7:  # where a leg heads: the loop's corner ± 0.8 m
+                    at = (inset if rng.random() < 0.5 else span - inset) + rng.uniform(-0.8, 0.8)
+                else:
+                    at = span * rng.uniform(0.15, 0.85)
+                center = w_start + w_dir * at + offset * inward
+                if place([panel(center, along + turn, length, "glass")], None):
+                    break
+    # a glass box (or a free-standing oblique panel) inside the loop
+    if rng.random() < 0.8:
+        for _try in range(12):
+            bw = float(rng.uniform(0.8, max(0.9, x1 - x0 - 1.6)))
+            bh = float(rng.uniform(0.6, max(0.7, y1 - y0 - 1.6)))
+            cx = float(rng.uniform(x0 + 0.5 * bw + 0.5, x1 - 0.5 * bw - 0.5))
+            cy = float(rng.uniform(y0 + 0.5 * bh + 0.5, y1 - 0.5 * bh - 0.5))
+            box = (cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2)
+            sides = _box(box, "glass")
+            sides = [
+                s if rng.random() < 0.75 else _seg(*s.start_xy, *s.end_xy, "wall") for s in sides
+            ]
+            if place(sides, None):
+                break
+    if rng.random() < 0.5:
+        for _try in range(12):
+            center = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+            seg = panel(center, float(rng.uniform(0, math.pi)), float(rng.uniform(0.8, 2.0)),
+                        "glass")  # fmt: skip
+            if place([seg], None):
+                break
+    # low boxes ahead of and beside the legs
+    for _k in range(int(rng.integers(2, 6))):
+        for _try in range(20):
+            leg = int(rng.integers(4))
+            a, b = np.array(corners[leg]), np.array(corners[(leg + 1) % 4])
+            heading = (b - a) / max(float(np.linalg.norm(b - a)), 1e-9)
+            normal = np.array([-heading[1], heading[0]])
+            if rng.random() < 0.4:  # ahead, beyond the corner
+                c = b + heading * rng.uniform(0.5, 1.0) + normal * rng.uniform(-0.4, 0.4)
+            else:  # beside the leg
+                c = a + (b - a) * rng.uniform(0.1, 0.9) + normal * rng.choice([-1, 1]) * (
+                    clear_m + rng.uniform(0.1, 0.35))  # fmt: skip
+            sx, sy = rng.uniform(0.2, 0.4), rng.uniform(0.2, 0.4)
+            box = (float(c[0] - sx / 2), float(c[1] - sy / 2), float(c[0] + sx / 2),
+                   float(c[1] + sy / 2))  # fmt: skip
+            if place(_box(box, "low"), box):
+                break
+    # mesh curtains before walls, maybe a pillar
+    for _k in range(int(rng.integers(0, 3))):
+        w_start, w_dir, inward, span = walls[int(rng.integers(4))]
+        along = math.atan2(float(w_dir[1]), float(w_dir[0]))
+        for _try in range(8):
+            center = (
+                w_start + w_dir * span * rng.uniform(0.2, 0.8) + rng.uniform(0.15, 0.6) * inward
+            )
+            if place([panel(center, along, float(rng.uniform(1.0, 2.0)), "mesh")], None):
+                break
+    if rng.random() < 0.5:
+        for _try in range(12):
+            c = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+            r = float(rng.uniform(0.2, 0.45))
+            box = (float(c[0] - r), float(c[1] - r), float(c[0] + r), float(c[1] + r))
+            if place(_box(box, "wall"), box):
+                break
+    return IndoorWorld(
+        name="random",
+        segments=segments,
+        bounds_m=(0.0, 0.0, width, height),
+        waypoints_xy=waypoints,
+        filled_boxes_m=filled,
+    )
+
+
+LAYOUTS: Mapping[str, Callable[[int], IndoorWorld]] = {
+    "train": lambda _seed: _train_world(),
+    "test": lambda _seed: _test_world(),
+    "random": random_world,
+}
+"""Layout name → factory of the world for a seed (``train`` and ``test`` are fixed rooms; the
+seed only draws the ``random`` room, :func:`random_world`)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -961,7 +1130,8 @@ def simulate_indoor(
     """Simulate one run and write the recording (ROS2 MCAP or ROS1 bag) and its map.
 
     Args:
-        layout: ``train`` or ``test``.
+        layout: ``train``, ``test`` or ``random`` (a randomised training room drawn from
+            ``seed``, :func:`random_world`).
         duration_s: simulated seconds (0 < duration ≤ 3600).
         seed: seeds every noise source; the same seed gives the same messages.
         out: the recording path (written atomically).
@@ -972,7 +1142,9 @@ def simulate_indoor(
     """
     from replay.sources.writer import McapWriter, Ros1BagWriter
 
-    world = IndoorWorld.for_layout(layout)
+    if seed < 0:
+        raise SimulationError(f"seed must be non-negative, got {seed}")
+    world = IndoorWorld.for_layout(layout, seed=seed)
     if not (0.0 < duration_s <= 3600.0) or not math.isfinite(duration_s):
         raise SimulationError(f"duration must be in (0, 3600] s, got {duration_s}")
     if seed < 0:

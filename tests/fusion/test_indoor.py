@@ -63,7 +63,12 @@ def test_extraction_shapes_masks_and_glass(test_frames) -> None:  # type: ignore
 def test_sonar_filter_on_the_real_recording(test_frames) -> None:  # type: ignore[no-untyped-def]
     f = test_frames
     cone = ~np.isnan(f.sonar_beams_m[-1, 0])
-    nearest = np.minimum(np.min(np.where(cone, f.truth_m, np.inf), axis=1), 4.0)
+    # the nearest truth point in the cone, from the sonar (15 cm ahead of the LiDAR)
+    sx, sy = f.sonar_mounts[0].xy_m
+    t = np.where(np.isfinite(f.truth_m), f.truth_m, np.inf)
+    px, py = t * np.cos(f.angles_rad), t * np.sin(f.angles_rad)
+    dist = np.hypot(np.nan_to_num(px - sx, nan=np.inf), np.nan_to_num(py - sy, nan=np.inf))
+    nearest = np.minimum(np.min(np.where(cone, dist, np.inf), axis=1), 4.0)
     raw, filt = f.sonar_raw_m[10:, 0], f.sonar_filtered_m[10:, 0]
     err_raw = np.abs(np.minimum(raw, 4.0) - nearest[10:])
     err_filt = np.abs(np.minimum(filt, 4.0) - nearest[10:])
@@ -93,13 +98,18 @@ def test_shipped_networks_beat_the_rule_on_the_test_layout(test_frames) -> None:
     assert tuple(fused) == STRATEGIES
     err = {n: range_errors(p, f.truth_m, mask=f.fov_mask) for n, p in fused.items()}
     rmse = {n: e.rmse_m for n, e in err.items()}
-    assert rmse["lidar_camera_sonar"] < rmse["rule"] < rmse["lidar"]
-    assert rmse["lidar_sonar"] < rmse["rule"]
-    assert rmse["lidar_camera_sonar"] < 0.5 * rmse["lidar"]
+    # inside the fusion FoV: both networks beat the rule-based baseline, which beats the LiDAR,
+    # and both are far below LiDAR-only (measured: lidar 0.877, rule 0.630, LS 0.529, LCS 0.357)
+    assert rmse["rule"] < 0.8 * rmse["lidar"]
+    assert rmse["lidar_sonar"] < 0.92 * rmse["rule"]
+    assert rmse["lidar_camera_sonar"] < 0.7 * rmse["rule"]
+    assert rmse["lidar_sonar"] < 0.7 * rmse["lidar"]
+    assert rmse["lidar_camera_sonar"] < 0.45 * rmse["lidar"]
+    # the camera sees low obstacles the scan plane misses: LCS far better than LS there
     low = (beam_materials(f, "test") == 2) & f.camera_fov_mask
     lcs = range_errors(fused["lidar_camera_sonar"], f.truth_m, mask=low).rmse_m
     ls = range_errors(fused["lidar_sonar"], f.truth_m, mask=low).rmse_m
-    assert lcs < 0.5 * ls
+    assert lcs < 0.4 * ls
     # outside the network's beams the LiDAR passes through unchanged
     out = ~f.camera_fov_mask
     lidar = f.lidar_for_fusion()
@@ -133,3 +143,10 @@ def test_train_spec_validation(shipped_dir: Path, tmp_path: Path) -> None:
         train_spec_from_dict({**doc, "recordings": ["absent.mcap"]}, base_dir=tmp_path)
     with pytest.raises(FusionError, match="unknown top-level"):
         train_spec_from_dict({**doc, "extra": 1})
+    # [[simulate]] count: consecutive seeds; the test layout stays out of training
+    sims = [{"layout": "random", "duration_s": 30, "seed": 100, "count": 3}]
+    spec = train_spec_from_dict({**doc, "simulate": sims}, base_dir=tmp_path)
+    assert [s["seed"] for s in spec.simulate] == [100, 101, 102]
+    assert all(s["layout"] == "random" and "count" not in s for s in spec.simulate)
+    with pytest.raises(FusionError, match="held out"):
+        train_spec_from_dict({**doc, "simulate": [{"layout": "test"}]}, base_dir=tmp_path)

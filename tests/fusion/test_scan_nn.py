@@ -172,3 +172,76 @@ def test_presets() -> None:
     for cfg in PRESETS.values():
         cfg.validate()
         assert NNConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_ratio_predicts_glass_parallel_to_the_wall_behind() -> None:
+    # LiDAR at the origin; a wall at x = 3 m; glass at x = 2 m that only the sonar hears; the
+    # sonar sits 15 cm ahead, 8 cm left of the LiDAR (its range is measured from there)
+    from fusion.scan_nn import ratio_ranges
+
+    sonar_xy = (0.15, 0.08)
+    fov = math.radians(30)
+    cos = np.cos(ANGLES)
+    ahead = cos > 0.2
+    lidar = np.where(ahead, 3.0 / np.where(ahead, cos, 1.0), np.nan).astype(np.float32)
+    sb = sonar_to_beams(2.0 - 0.15, angles_rad=ANGLES, sonar_xy_in_lidar_m=sonar_xy, fov_rad=fov)
+    cone = ~np.isnan(sb)
+    assert 20 <= cone.sum() <= 35
+    r = ratio_ranges(sb[None, :], lidar, angles_rad=ANGLES, sonar_xy_m=[sonar_xy])
+    glass = 2.0 / cos[cone]
+    np.testing.assert_allclose(r[cone], glass, atol=0.004)  # exact up to the 1° sampling
+    assert np.isnan(r[~cone]).all()
+    # without the mount offset the prediction is off by more than a centimetre
+    off = ratio_ranges(sb[None, :], lidar, angles_rad=ANGLES, sonar_xy_m=[(0.0, 0.0)])
+    assert np.abs(off[cone] - glass).min() > 0.012
+    # a sonar that hears nothing: the beam's own range; nothing seen in the cone: missing
+    none = np.where(cone, np.inf, np.nan).astype(np.float32)
+    np.testing.assert_allclose(
+        ratio_ranges(none[None], lidar, angles_rad=ANGLES, sonar_xy_m=[sonar_xy])[cone],
+        lidar[cone],
+    )
+    blind = ratio_ranges(sb[None], np.full(B, np.nan), angles_rad=ANGLES, sonar_xy_m=[sonar_xy])
+    assert np.isnan(blind).all()
+
+
+def test_neighbour_context_and_a_derived_input_network(tmp_path: Path) -> None:
+    from fusion.scan_nn import neighbour_ranges, scan_inputs
+
+    a = np.arange(6, dtype=np.float32)
+    ctx = neighbour_ranges(a, 2)
+    assert ctx.shape == (6, 4) and ctx[0].tolist() == [4, 5, 1, 2]  # wraps: a full turn
+    ctx = neighbour_ranges(a, 1, wrap=False)
+    assert np.isnan(ctx[0, 0]) and ctx[0, 1] == 1 and ctx[5, 0] == 4 and np.isnan(ctx[5, 1])
+    cfg = NNConfig(inputs=("lidar", "camera", "sonar", "cone_min", "ratio"), hidden=(8,),
+                   epochs=1, batch_size=64, context_beams=2, residual=True)  # fmt: skip
+    assert len(PRESETS["lidar-sonar"].inputs) == 4 and PRESETS["lidar-sonar"].context_beams > 0
+    names = feature_names_of(cfg)
+    assert names[-8:] == (*(f"lidar_ctx{j:+d}" for j in (-2, -1, 1, 2)),
+                          *(f"camera_ctx{j:+d}" for j in (-2, -1, 1, 2)))  # fmt: skip
+    d = layout(6, seed=4)
+    sb = np.stack([np.where(np.isnan(d["sonar"]), np.nan, d["sonar"])] * 1, axis=1)
+    inp = scan_inputs(cfg, lidar_m=d["lidar"], sonar_beams_m=sb, camera_m=d["camera"],
+                      angles_rad=ANGLES, sonar_xy_m=[(0.1, 0.0)])  # fmt: skip
+    assert inp["context_m"].shape == (6, B, 8) and inp["ratio_m"].shape == (6, B)
+    ds = beam_dataset(lidar_m=d["lidar"], truth_m=d["truth"], sonar_m=inp["sonar_m"],
+                      camera_m=d["camera"], cone_min_m=inp["cone_min_m"], ratio_m=inp["ratio_m"],
+                      context_m=inp["context_m"], angles_rad=ANGLES)  # fmt: skip
+    m = train(ds, cfg, threads=1)
+    loaded = TrainedModel.load(m.save(tmp_path / "m.pt"))
+    # fuse on some beams equals predict on the same beams' inputs, computed on the whole scan
+    fused = loaded.fuse(lidar_m=d["lidar"], sonar_beams_m=sb, camera_m=d["camera"],
+                        angles_rad=ANGLES, fov_mask=CAM_FOV, sonar_xy_m=[(0.1, 0.0)])  # fmt: skip
+    sel = {k: (v[:, CAM_FOV] if k != "context_m" else v[:, CAM_FOV, :]) for k, v in inp.items()}
+    np.testing.assert_allclose(fused[:, CAM_FOV], m.predict(**sel), atol=1e-5)
+    x = make_features(cfg, **{k: v for k, v in sel.items() if k != "angles_rad"})
+    y = np.clip(m.to_numpy()(x), 0, 1) * cfg.range_max_m
+    np.testing.assert_allclose(y, fused[:, CAM_FOV], atol=1e-5)
+    with pytest.raises(ModelError, match="context"):
+        train(beam_dataset(lidar_m=d["lidar"], truth_m=d["truth"], sonar_m=inp["sonar_m"],
+                           cone_min_m=inp["cone_min_m"], ratio_m=inp["ratio_m"]), cfg)  # fmt: skip
+
+
+def feature_names_of(cfg: NNConfig) -> tuple[str, ...]:
+    from fusion.scan_nn import feature_names
+
+    return feature_names(cfg)

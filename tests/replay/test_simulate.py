@@ -445,3 +445,42 @@ def test_shipped_recordings(shipped_dir: Path) -> None:
         assert topics == set(TOPICS)
         span_s = (summary.statistics.message_end_time - summary.statistics.message_start_time) / 1e9
         assert 10.0 <= span_s <= 21.0
+
+
+def test_random_layout_rooms_are_seeded_clear_and_hold_glass_before_walls(tmp_path: Path) -> None:
+    from replay.simulate.indoor import random_world
+
+    rooms = [random_world(seed) for seed in range(4)]
+    again = random_world(0)
+    assert again.segments == rooms[0].segments and again.waypoints_xy == rooms[0].waypoints_xy
+    assert len({r.segments for r in rooms}) == 4  # every seed is another room
+    assert IndoorWorld.for_layout("random", seed=2).segments == rooms[2].segments
+    test_world = IndoorWorld.for_layout("test")
+    for room in rooms:
+        assert room.segments != test_world.segments
+        traj = plan_trajectory(room, duration_s=120.0)
+        assert float(room.clearance(traj.xy).min()) > 0.25
+        assert room.mask("glass").sum() >= 2 and room.mask("low").sum() >= 8  # >= 2 boxes
+        xmin, ymin, xmax, ymax = room.bounds_m
+        inside = np.array([s.start_xy for s in room.segments] + [s.end_xy for s in room.segments])
+        assert (inside[:, 0] >= xmin - 1e-9).all() and (inside[:, 0] <= xmax + 1e-9).all()
+        assert (inside[:, 1] >= ymin - 1e-9).all() and (inside[:, 1] <= ymax + 1e-9).all()
+    # glass stands before walls: a truth ray through a glass panel goes on to hit a wall within
+    # 1.2 m for most panels of the rooms
+    behind = []
+    for room in rooms:
+        for seg in (s for s in room.segments if s.material == "glass"):
+            a, b = np.array(seg.start_xy), np.array(seg.end_xy)
+            mid = (a + b) / 2
+            normal = np.array([-(b - a)[1], (b - a)[0]]) / np.linalg.norm(b - a)
+            sides = []
+            for sign in (1.0, -1.0):
+                origin = mid - sign * 0.05 * normal
+                heading = math.atan2(sign * normal[1], sign * normal[0])  # through it
+                sides.append(float(room.cast(origin, [heading], sensor="lidar")[0]))
+            behind.append(min(sides))
+    assert np.mean(np.array(behind) < 1.3) > 0.5
+    # the simulator runs it: same seed, same bytes
+    one = simulate_indoor(layout="random", duration_s=1.0, seed=5, out=tmp_path / "a.mcap")
+    two = simulate_indoor(layout="random", duration_s=1.0, seed=5, out=tmp_path / "b.mcap")
+    assert one.path.read_bytes() == two.path.read_bytes() and one.layout == "random"
