@@ -175,6 +175,24 @@ class DepthToScanParams:
     """The camera's horizontal field of view in the LiDAR frame; ``None``: every beam."""
     range_min_m: float = 0.1
     range_max_m: float = 10.0
+    fill_gaps_beams: int = 0
+    """Beams with no point take the nearest range of their ±k neighbours (a depth camera's
+    columns can be sparser than the LiDAR's beams); 0 keeps the gaps."""
+
+
+def fill_gaps(ranges: F32, k: int) -> F32:
+    """``nan`` beams take the nearest finite range among their ±``k`` neighbours (no wrap)."""
+    out = ranges.copy()
+    hole = np.isnan(ranges)
+    if k <= 0 or not hole.any():
+        return out
+    pad = np.pad(ranges, k, constant_values=np.nan)
+    stack = np.stack([pad[j : j + ranges.shape[0]] for j in range(2 * k + 1)])
+    with np.errstate(invalid="ignore"):
+        near = np.where(np.isnan(stack), np.inf, stack).min(axis=0)
+    fill = hole & np.isfinite(near)
+    out[fill] = near[fill]
+    return out
 
 
 class DepthToScanModule:
@@ -230,6 +248,11 @@ class DepthToScanModule:
             range_min_m=p.range_min_m,
             range_max_m=p.range_max_m,
         )
+        if p.fill_gaps_beams > 0:
+            inside = beams_in_fov(angle_min + inc * np.arange(n), p.fov_rad)
+            ranges = np.where(inside, fill_gaps(ranges, p.fill_gaps_beams), np.nan).astype(
+                np.float32
+            )
         return {
             "scan": Scan(
                 stamp_ns=stamp_ns,

@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from fusion.depth import beams_in_fov, points_to_scan, rotation_matrix
+from fusion.depth import beams_in_fov, fill_gaps, points_to_scan, rotation_matrix
 from fusion.errors import FusionError
 from fusion.rule import RuleParams, fuse_rule
 from fusion.sonar import SonarFilter, SonarFilterParams, sonar_to_beams
@@ -414,7 +414,7 @@ def load_indoor(
                     range_max_m=CAMERA_RANGE_M[1],
                 )  # fmt: skip
         if camera_fill_beams > 0:
-            camera[i] = np.where(cam_fov, _fill_gaps(camera[i], camera_fill_beams), np.nan)
+            camera[i] = np.where(cam_fov, fill_gaps(camera[i], camera_fill_beams), np.nan)
         points.append(pts_scan if keep_points else empty)
     return IndoorFrames(
         source=str(src),
@@ -446,21 +446,6 @@ def _cone_directions(angles: F64, mounts: Sequence[SonarMountInScan]) -> Bool:
             sonar_to_beams(math.inf, angles_rad=angles, sonar_yaw_in_lidar_rad=m.yaw_rad,
                            fov_rad=m.fov_rad)
         )  # fmt: skip
-    return out
-
-
-def _fill_gaps(ranges: F32, k: int) -> F32:
-    """``nan`` beams take the nearest finite range among their ±``k`` neighbours (no wrap)."""
-    out = ranges.copy()
-    hole = np.isnan(ranges)
-    if not hole.any():
-        return out
-    pad = np.pad(ranges, k, constant_values=np.nan)
-    stack = np.stack([pad[j : j + ranges.shape[0]] for j in range(2 * k + 1)])
-    with np.errstate(invalid="ignore"):
-        near = np.where(np.isnan(stack), np.inf, stack).min(axis=0)
-    fill = hole & np.isfinite(near)
-    out[fill] = near[fill]
     return out
 
 

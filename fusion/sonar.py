@@ -185,11 +185,20 @@ class SonarFilterModule:
         self._filter.reset()
 
     def step(self, frame: ModuleFrame) -> Mapping[str, Product]:
-        message = frame.get("range")
-        if message is None:
+        """Filter the frame's reading — or, bound to an ``every = true`` stream, every reading
+        since the previous frame in order — and output the newest."""
+        given = frame.get("range")
+        if given is None:
             return {}
+        messages = given if isinstance(given, tuple | list) else (given,)
+        out: Mapping[str, Product] = {}
+        for message in messages:
+            out = self._update(message, frame.stamp_ns)
+        return out
+
+    def _update(self, message: Any, default_stamp_ns: int) -> Mapping[str, Product]:
         msg = message.data
-        stamp_ns = int(getattr(message, "stamp_ns", frame.stamp_ns))
+        stamp_ns = int(getattr(message, "stamp_ns", default_stamp_ns))
         raw_m = float(msg.range)
         lo = float(msg.min_range)
         hi = float(msg.max_range)

@@ -17,6 +17,11 @@ Example (paths are relative to the file)::
     clock = "header"                # header | log
     offset_ms = 0                   # latency correction added to the chosen clock
 
+    [streams.sonar]
+    topic = "/sonar/left"
+    every = true                    # hand modules every message since the previous frame
+                                    # (a tuple, possibly empty), not one synchronised message
+
     [tf]
     topics = ["/tf", "/tf_static"]
     lookahead_ms = 1000             # dynamic TF is read this far past each frame
@@ -94,6 +99,9 @@ class PipelineConfig:
     name: str
     recordings: tuple[Path, ...]
     streams: tuple[StreamSpec, ...]
+    """Synchronised streams (one message per frame, chosen by the sync policy)."""
+    every_streams: tuple[StreamSpec, ...]
+    """Streams whose every message since the previous frame is handed to the modules."""
     driver: str
     policy: Policy
     window_ns: int
@@ -105,7 +113,7 @@ class PipelineConfig:
     outputs: OutputsConfig = field(default_factory=OutputsConfig)
 
     def stream(self, name: str) -> StreamSpec:
-        for spec in self.streams:
+        for spec in (*self.streams, *self.every_streams):
             if spec.name == name:
                 return spec
         raise ConfigError(self.source, "streams", f"no stream named {name!r}")
@@ -246,7 +254,8 @@ def pipeline_from_dict(
     policy, window_ns = _policy(top.table("sync"))
 
     streams_table = top.table("streams", required=True)
-    streams = []
+    streams: list[StreamSpec] = []
+    every_streams: list[StreamSpec] = []
     for sname in streams_table.doc:
         st = streams_table.table(sname)
         clock = st.get("clock", str, "header")
@@ -254,15 +263,17 @@ def pipeline_from_dict(
             raise ConfigError(source, st.key("clock"),
                               f"unknown clock {clock!r} (allowed: header, log)")
         offset = st.get("offset_ms", (int, float), 0.0)
-        streams.append(StreamSpec(name=sname, topic=st.get("topic", str), clock=clock,
-                                  offset_ns=round(offset * MS)))
+        spec = StreamSpec(name=sname, topic=st.get("topic", str), clock=clock,
+                          offset_ns=round(offset * MS))
+        (every_streams if st.get("every", bool, False) else streams).append(spec)
         st.finish()
     if not streams:
-        raise ConfigError(source, "streams", "needs at least one stream")
-    stream_names = [s.name for s in streams]
-    if driver not in stream_names:
+        raise ConfigError(source, "streams", "needs at least one synchronised stream")
+    stream_names = [s.name for s in (*streams, *every_streams)]
+    if driver not in [s.name for s in streams]:
         raise ConfigError(source, "pipeline.driver",
-                          f"{driver!r} is not a stream (streams: {', '.join(stream_names)})")
+                          f"{driver!r} is not a synchronised stream "
+                          f"(streams: {', '.join(s.name for s in streams)})")
 
     tf = top.table("tf")
     tf_topics = tf.get("topics", list, ["/tf", "/tf_static"])
@@ -312,7 +323,8 @@ def pipeline_from_dict(
     outs.finish()
     top.finish(("pipeline", "sync", "streams", "tf", "modules", "ground_truth", "outputs"))
     return PipelineConfig(
-        source=source, name=name, recordings=recordings, streams=tuple(streams), driver=driver,
+        source=source, name=name, recordings=recordings, streams=tuple(streams),
+        every_streams=tuple(every_streams), driver=driver,
         policy=policy, window_ns=window_ns, tf_topics=tuple(str(t) for t in tf_topics),
         tf_lookahead_ns=tf_lookahead_ns,
         static_transforms=statics, modules=tuple(modules), ground_truth=ground_truth,

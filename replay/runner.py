@@ -100,9 +100,10 @@ class Runner:
         self._own_recording = recording is None
         self.recording = recording or open_recording(list(config.recordings), salvage=salvage)
         try:
-            for spec in config.streams:
+            for spec in (*config.streams, *config.every_streams):
                 self.recording.topic(spec.topic)
             self._stream_names = {s.name for s in config.streams}
+            self._every_names = {s.name for s in config.every_streams}
             given = dict(modules or {})
             self.modules: dict[str, Module] = {
                 m.name: given.pop(m.name) if m.name in given
@@ -139,6 +140,12 @@ class Runner:
             self.tf.feed(msg, static=True)
         self._tf_iter: Iterator[Message] | None = None
         self._tf_next: Message | None = None
+        # Streams handed over whole: an iterator each and the message read ahead of a frame.
+        self._every: dict[str, tuple[Iterator[Message], list[Message]]] = {}
+        for spec in self.config.every_streams:
+            begin = None if start_ns is None else start_ns - self.config.window_ns
+            iterator = self.recording.messages(topics=[spec.topic], start=begin)
+            self._every[spec.name] = (iterator, [])
         if self._tf_dynamic:
             begin = None if start_ns is None else start_ns - self.tf.cache_ns // 2
             self._tf_iter = self.recording.messages(topics=self._tf_dynamic, start=begin)
@@ -161,6 +168,25 @@ class Runner:
                 sink.log_message(msg)
             self._tf_next = next(self._tf_iter, None) if self._tf_iter is not None else None
 
+    def _collect(self, until_ns: int) -> dict[str, tuple[Message, ...]]:
+        """Every message of each ``every`` stream up to ``until_ns`` on its own clock."""
+        out: dict[str, tuple[Message, ...]] = {}
+        for spec in self.config.every_streams:
+            iterator, ahead = self._every[spec.name]
+            got: list[Message] = []
+            if ahead:
+                if spec.time_ns(ahead[0]) > until_ns:
+                    out[spec.name] = ()
+                    continue
+                got.append(ahead.pop())
+            for msg in iterator:
+                if spec.time_ns(msg) > until_ns:
+                    ahead.append(msg)
+                    break
+                got.append(msg)
+            out[spec.name] = tuple(got)
+        return out
+
     def seek(self, time_ns: int) -> None:
         """Continue from the first frame at or after ``time_ns`` (modules are reset)."""
         self._reset_state(time_ns)
@@ -169,13 +195,18 @@ class Runner:
 
     def _process(self, frame: Frame) -> FrameResult:
         self._feed_tf(frame.stamp_ns + self.config.tf_lookahead_ns)
+        every = self._collect(frame.stamp_ns) if self._every else {}
         products: dict[str, Product] = {}
         for cfg in self.config.modules:
             inputs: dict[str, Any] = {}
             for logical, bound in cfg.inputs.items():
-                value = frame.messages.get(bound) if bound in self._stream_names else (
-                    products.get(bound)
-                )
+                value: Any
+                if bound in self._stream_names:
+                    value = frame.messages.get(bound)
+                elif bound in self._every_names:
+                    value = every[bound]
+                else:
+                    value = products.get(bound)
                 if value is not None:
                     inputs[logical] = value
             view = ModuleFrame(index=frame.index, stamp_ns=frame.stamp_ns, inputs=inputs,
@@ -191,11 +222,14 @@ class Runner:
                 products[f"{cfg.name}.{output}"] = product
         self._products.update(products.keys())
         if self.sink is not None:
-            self._log(frame, products)
+            self._log(frame, products, every)
         return FrameResult(index=frame.index, stamp_ns=frame.stamp_ns, frame=frame,
                            products=products)
 
-    def _log(self, frame: Frame, products: Mapping[str, Product]) -> None:
+    def _log(
+        self, frame: Frame, products: Mapping[str, Product],
+        every: Mapping[str, tuple[Message, ...]],
+    ) -> None:
         if self.sink is None:
             return
         driver = frame.messages.get(self.config.driver)
@@ -203,6 +237,9 @@ class Runner:
         self.sink.set_frame(frame.index, stamp_ns=frame.stamp_ns, log_time_ns=log_ns)
         if self._raw_sink is not None and self.config.outputs.log_raw:
             self._raw_sink.log_frame(frame)
+            for messages in every.values():
+                for msg in messages:
+                    self._raw_sink.log_message(msg)
         for key, product in products.items():
             module, _, output = key.partition(".")
             self.sink.log_product(f"modules/{module}/{output}", product,

@@ -22,12 +22,16 @@ def simulate() -> None:
     type=click.Choice(sorted(LAYOUTS)),
     default="train",
     show_default=True,
-    help="Room to drive through: train on one, test on the other.",
+    help="Room to drive through: train on one, test on the other, or random (a randomised "
+    "training room drawn from --seed).",
 )
 @click.option(
     "--duration-s", type=float, default=20.0, show_default=True, help="Simulated seconds."
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds every noise source.")
+@click.option(
+    "--seed", type=int, default=0, show_default=True,
+    help="Seeds every noise source (and, with --layout random, the room).",
+)
 @click.option(
     "--format",
     "fmt",

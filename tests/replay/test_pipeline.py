@@ -52,7 +52,7 @@ def test_config_errors_name_the_key(tmp_path: Path, shared_dir: Path) -> None:
         r"streams\.scan\.clock: unknown clock 'wall' \(allowed: header, log\)")
     doc = oko_doc(shared_dir)
     doc["pipeline"]["driver"] = "lidar"
-    bad(doc, r"pipeline\.driver: 'lidar' is not a stream \(streams: scan, odom\)")
+    bad(doc, r"pipeline\.driver: 'lidar' is not a synchronised stream \(streams: scan, odom\)")
     doc = oko_doc(shared_dir)
     doc["modules"][1]["inputs"] = {"input": "nope.scan"}
     bad(doc, r"modules\[1\]\.inputs\.input: 'nope\.scan' is neither a stream")
@@ -174,3 +174,40 @@ def test_view_gnss_fix_as_geo_points(shared_dir: Path, tmp_path: Path) -> None:
     assert len(positions) == 989
     lat, lon = positions[0][0]
     assert 30 < lat < 50 and -100 < lon < -60  # a Husky driving in North America
+
+
+def test_every_stream_hands_modules_every_message(shipped_dir: Path) -> None:
+    """A filter bound to an ``every = true`` stream sees every reading, not one per frame."""
+    from fusion.sonar import SonarFilter, SonarFilterParams
+    from replay import open_recording
+
+    path = shipped_dir / "indoor_test.mcap"
+    doc = {
+        "pipeline": {"recordings": [str(path)], "driver": "scan"},
+        "streams": {"scan": {"topic": "/scan"},
+                    "sonar": {"topic": "/sonar/left", "every": True}},
+        "modules": [{"name": "filt", "type": "sonar_filter", "inputs": {"range": "sonar"},
+                     "params": {"window": 5}}],
+    }
+    config = pipeline_from_dict(doc, source="every")
+    assert [s.name for s in config.every_streams] == ["sonar"]
+    with Runner(config) as runner:
+        results = list(runner.frames())
+    handed = [len(r.frame.messages) for r in results]
+    assert handed == [1] * len(results)  # the sonar is not a synchronised stream
+    with open_recording(path) as rec:
+        sonar = list(rec.messages(topics=["/sonar/left"]))
+    reference = SonarFilter(SonarFilterParams(window=5))
+    by_stamp = {}
+    for msg in sonar:
+        d = msg.data
+        by_stamp[msg.stamp_ns] = reference.update(float(d.range), msg.stamp_ns,
+                                                  min_range_m=float(d.min_range),
+                                                  max_range_m=float(d.max_range))
+    outputs = [r.products["filt.filtered"] for r in results if "filt.filtered" in r.products]
+    assert len(outputs) >= len(results) - 1
+    for reading, result in zip(outputs, results[-len(outputs):], strict=True):
+        assert reading.stamp_ns <= result.stamp_ns  # causal: nothing from after the frame
+        np.testing.assert_allclose(reading.range_m, by_stamp[reading.stamp_ns])
+    consumed = sum(1 for m in sonar if m.stamp_ns <= results[-1].stamp_ns)
+    assert consumed > 2 * len(results)  # 15 Hz sonar, 5 Hz frames: all of them were used
