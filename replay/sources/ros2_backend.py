@@ -11,7 +11,6 @@ next to the recording. File-compressed bags are decompressed into a temporary di
 
 from __future__ import annotations
 
-import shutil
 import sqlite3
 import tempfile
 from collections.abc import Iterator
@@ -91,7 +90,6 @@ class Ros2SqliteBackend:
         self._salvage = SalvageReport(path=self.path) if salvage else None
         self._decompress = message_compression
         self.distro = distro
-        self._tmp: Path | None = None
         with path.open("rb") as f:
             magic = f.read(16)
         if magic != b"SQLite format 3\x00":
@@ -198,8 +196,6 @@ class Ros2SqliteBackend:
         db = getattr(self, "_db", None)
         if db is not None:
             db.close()
-        if self._tmp is not None:
-            shutil.rmtree(self._tmp, ignore_errors=True)
 
 
 def make_tempdir() -> Path:
