@@ -25,6 +25,7 @@ from replay.sources.mcap_backend import MAGIC as MCAP_MAGIC
 from replay.sources.mcap_backend import McapBackend
 from replay.sources.ros1_backend import ROS1_MAGIC, Ros1Backend
 from replay.sources.ros2_backend import (
+    MessageDecompressing,
     Ros2SqliteBackend,
     decompress_file,
     make_tempdir,
@@ -59,13 +60,15 @@ def _open_file(
         magic = f.read(16)
     info = bag_info or {}
     distro = str(info["ros_distro"]) if info.get("ros_distro") else None
+    message_mode = str(info.get("compression_mode", "")).lower() == "message"
     if magic.startswith(MCAP_MAGIC):
         backend = McapBackend(path, salvage=salvage, format_name="ros2-mcap" if in_bag else "mcap")
+        if in_bag and message_mode:
+            return MessageDecompressing(backend), distro
         return backend, distro
     if magic.startswith(ROS1_MAGIC):
         return Ros1Backend(path, salvage=salvage), None
     if magic.startswith(b"SQLite format 3\x00"):
-        message_mode = str(info.get("compression_mode", "")).lower() == "message"
         sqlite = Ros2SqliteBackend(
             path, salvage=salvage, message_compression=message_mode, distro=distro
         )

@@ -198,6 +198,48 @@ class Ros2SqliteBackend:
             db.close()
 
 
+class MessageDecompressing:
+    """A backend whose payloads are zstd-compressed one by one (``compression_mode: message``
+    in a ROS2 bag with MCAP storage); everything else passes through."""
+
+    def __init__(self, inner: Any) -> None:
+        import zstandard
+
+        self._inner = inner
+        self._zstd = zstandard.ZstdDecompressor()
+        self.path: str = inner.path
+        self.format: str = inner.format
+
+    @property
+    def channels(self) -> tuple[Channel, ...]:
+        return tuple(self._inner.channels)
+
+    @property
+    def salvage(self) -> SalvageReport | None:
+        report: SalvageReport | None = self._inner.salvage
+        return report
+
+    def raw_messages(
+        self,
+        channel_ids: frozenset[int] | None,
+        start_ns: int | None,
+        end_ns: int | None,
+    ) -> Iterator[RawItem]:
+        import zstandard
+
+        decompress = self._zstd.decompress
+        for channel, log_ns, payload in self._inner.raw_messages(channel_ids, start_ns, end_ns):
+            try:
+                yield channel, log_ns, decompress(payload)
+            except zstandard.ZstdError as err:
+                raise RecordingError(
+                    self.path, f"topic {channel.topic}: cannot decompress a message ({err})"
+                ) from None
+
+    def close(self) -> None:
+        self._inner.close()
+
+
 def make_tempdir() -> Path:
     """A private temporary directory for decompressed storage files."""
     return Path(tempfile.mkdtemp(prefix="fusion-replay-"))

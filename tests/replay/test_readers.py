@@ -561,3 +561,27 @@ def test_vision_msgs_views_equal_rosbags(tmp_path: Path) -> None:
     np.testing.assert_array_equal(two[3].boxes_xyxy()[1], [8.0, 17.0, 12.0, 23.0])
     centers, sizes = three[2].centers_sizes()
     assert centers.shape == (2, 3) and sizes[0].tolist() == [4.0, 2.0, 1.5]
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+@pytest.mark.parametrize("mode", ["file", "message"])
+def test_compressed_ros2_bags(tmp_path: Path, storage: str, mode: str) -> None:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    path = tmp_path / "bag"
+    plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+    writer = Writer(path, version=8, storage_plugin=plugin)
+    writer.set_compression(getattr(CompressionMode, mode.upper()), CompressionFormat.ZSTD)
+    with writer:
+        conn = writer.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=store)
+        for i in range(10):
+            writer.write(conn, 1_000 + i, store.serialize_cdr(_scan(store, i), conn.msgtype))
+    before = sorted(p.name for p in path.iterdir())
+    with open_recording(path) as rec:
+        msgs = list(rec.messages())
+    assert len(msgs) == 10
+    for i, m in enumerate(msgs):
+        same(m.data, _scan(store, i), f"scan {i}")
+    assert sorted(p.name for p in path.iterdir()) == before  # decompressed elsewhere
