@@ -171,7 +171,7 @@ def view(
     salvage: bool,
 ) -> None:
     """Log a raw recording to Rerun (headless with --rrd, or a live viewer)."""
-    from replay.viewing import view_recording
+    from replay.viewing import view_recording, wait_for_ctrl_c
 
     if not (rrd or spawn or connect_url or serve_web):
         raise click.UsageError("give --rrd PATH, --spawn, --connect URL or --serve-web")
@@ -185,10 +185,12 @@ def view(
             spawn=spawn,
             connect_url=connect_url,
             serve_web=serve_web,
+            hold=wait_for_ctrl_c,
         )
         if salvage:
             report_salvage(rec)
     click.echo(summary, err=True)
+
 
 
 @click.command()

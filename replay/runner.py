@@ -374,9 +374,11 @@ def run_pipeline_cli(
             summary = runner.run(progress=not step, on_frame=on_frame)
         if sink is not None:
             sink.send_blueprint()
-            sink.close()
             if sink.serve_uri:
-                click.echo(f"serving the recording at {sink.serve_uri}; Ctrl-C to stop", err=True)
+                from replay.viewing import wait_for_ctrl_c
+
+                wait_for_ctrl_c(sink.serve_uri)
+            sink.close()
         if partial_rrd is not None and rrd is not None:
             os.replace(partial_rrd, rrd)
         if out is not None:

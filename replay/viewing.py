@@ -5,11 +5,12 @@ from __future__ import annotations
 import os
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 from replay.sources import Recording
 
-__all__ = ["view_recording"]
+__all__ = ["view_recording", "wait_for_ctrl_c"]
 
 
 def view_recording(
@@ -23,10 +24,13 @@ def view_recording(
     connect_url: str | None = None,
     serve_web: bool = False,
     progress: bool = True,
+    hold: Callable[[str], None] | None = None,
 ) -> str:
     """Log every message of ``rec`` (in log-time order); returns a one-line summary.
 
-    The ``.rrd`` is written under a temporary name and renamed when complete.
+    The ``.rrd`` is written under a temporary name and renamed when complete. With
+    ``serve_web`` the data lives in this process: ``hold(uri)`` is called before the sink
+    closes (the CLI waits there for Ctrl-C).
     """
     from tqdm import tqdm
 
@@ -53,6 +57,8 @@ def view_recording(
                     skipped[msg.topic] += 1
                 bar.update(1)
         sink.send_blueprint()
+        if hold is not None and sink.serve_uri:
+            hold(sink.serve_uri)
         sink.close()
         if partial is not None and rrd_path is not None:
             os.replace(partial, rrd_path)
@@ -69,3 +75,17 @@ def view_recording(
     if sink.serve_uri:
         text += f"; serving at {sink.serve_uri}"
     return text
+
+
+def wait_for_ctrl_c(uri: str) -> None:
+    """Keep serving (the data lives in this process) until the user presses Ctrl-C."""
+    import click
+
+    click.echo(f"serving the recording at {uri}; web viewer on http://localhost:9090; "
+               "Ctrl-C to stop",
+               err=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        click.echo("stopped serving", err=True)
