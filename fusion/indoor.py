@@ -19,6 +19,10 @@ log-time order, and returns one row per ``/scan`` message (:class:`IndoorFrames`
   height band −8 … +3 cm around the scan plane and projected onto the beams
   (:func:`fusion.depth.points_to_scan`);
 * ``truth_m`` — ``/ground_truth/scan`` of the same stamp;
+* ``sonar_map_m`` — the ``sonar_map`` input of the networks (:mod:`fusion.sonar_map`): per beam,
+  the range to the first occupied cell of a sonar + LiDAR evidence grid in ``odom``, built
+  causally from the odometry poses (scan ``i``: the filtered sonar readings up to it, the LiDAR
+  scans before it);
 * ``pose_odom_xyyaw`` / ``pose_truth_xyyaw`` — the pose of ``base_scan`` in ``odom`` (TF) and in
   ``map`` (``/ground_truth/pose`` interpolated, with the static mount);
 * ``fov_mask`` — the *fusion FoV*: the beams whose direction lies inside a sonar cone (from the
@@ -51,6 +55,7 @@ from fusion.depth import beams_in_fov, fill_gaps, points_to_scan, rotation_matri
 from fusion.errors import FusionError
 from fusion.rule import RuleParams, fuse_rule
 from fusion.sonar import SonarFilter, SonarFilterParams, sonar_to_beams
+from fusion.sonar_map import SonarPose, sonar_map_ranges
 
 if TYPE_CHECKING:
     from fusion.scan_nn import BeamDataset, NNConfig, TrainedModel
@@ -145,6 +150,9 @@ class IndoorFrames:
     """``(S, 2)`` last filtered reading (``nan`` unknown, ``inf`` no obstacle)."""
     sonar_beams_m: F32
     """``(S, 2, B)`` each filtered reading on the LiDAR's beams (``nan`` outside its cone)."""
+    sonar_map_m: F32
+    """``(S, B)`` the causal sonar evidence grid ray-cast along each beam (``inf``: nothing
+    within 3.5 m, ``nan``: no odometry pose yet), :func:`fusion.sonar_map.sonar_map_ranges`."""
     camera_m: F32
     """``(S, B)`` the depth camera's per-beam ranges (``nan``: no point in the band)."""
     camera_points_in_scan: tuple[F32, ...]
@@ -207,6 +215,7 @@ class IndoorFrames:
             sonar_raw_m=self.sonar_raw_m[:k],
             sonar_filtered_m=self.sonar_filtered_m[:k],
             sonar_beams_m=self.sonar_beams_m[:k],
+            sonar_map_m=self.sonar_map_m[:k],
             camera_m=self.camera_m[:k],
             camera_points_in_scan=self.camera_points_in_scan[:k],
             pose_odom_xyyaw=self.pose_odom_xyyaw[:k],
@@ -416,6 +425,15 @@ def load_indoor(
         if camera_fill_beams > 0:
             camera[i] = np.where(cam_fov, fill_gaps(camera[i], camera_fill_beams), np.nan)
         points.append(pts_scan if keep_points else empty)
+    sonar_filtered = state[:, :, 1].astype(np.float32)
+    lidar_ok = np.isfinite(lidar) & (lidar >= rmin) & (lidar <= rmax)
+    sonar_map = sonar_map_ranges(
+        pose_odom_xyyaw=pose_odom,
+        sonar_m=sonar_filtered,
+        sonars=[SonarPose(xy_m=m.xy_m, yaw_rad=m.yaw_rad, fov_rad=m.fov_rad) for m in mounts],
+        lidar_m=np.where(lidar_ok, lidar, np.nan),
+        angles_rad=angles,
+    )
     return IndoorFrames(
         source=str(src),
         stamps_ns=np.array([sc[0] for sc in scans], dtype=np.int64),
@@ -427,8 +445,9 @@ def load_indoor(
         lidar_m=lidar,
         truth_m=truth_m,
         sonar_raw_m=state[:, :, 0].astype(np.float32),
-        sonar_filtered_m=state[:, :, 1].astype(np.float32),
+        sonar_filtered_m=sonar_filtered,
         sonar_beams_m=sonar_beams,
+        sonar_map_m=sonar_map,
         camera_m=camera,
         camera_points_in_scan=tuple(points),
         pose_odom_xyyaw=pose_odom,
@@ -522,6 +541,7 @@ def predict_frames(model: TrainedModel, frames: IndoorFrames) -> F32:
         angles_rad=frames.angles_rad,
         fov_mask=network_mask(frames, model.config),
         sonar_xy_m=sonar_xy(frames),
+        sonar_map_m=frames.sonar_map_m,
     )
 
 
@@ -545,7 +565,7 @@ def indoor_dataset(
     for f in frames:
         inp = scan_inputs(
             config, lidar_m=f.lidar_m, sonar_beams_m=f.sonar_beams_m, camera_m=f.camera_m,
-            angles_rad=f.angles_rad, sonar_xy_m=sonar_xy(f),
+            angles_rad=f.angles_rad, sonar_xy_m=sonar_xy(f), sonar_map_m=f.sonar_map_m,
         )  # fmt: skip
         if "cone_min_m" not in inp:  # kept for inspection whether or not the network takes it
             cam_in = f.camera_m if "camera" in config.inputs else None
@@ -558,6 +578,7 @@ def indoor_dataset(
             cone_min_m=inp.get("cone_min_m"),
             ratio_m=inp.get("ratio_m"),
             context_m=inp.get("context_m"),
+            sonar_map_m=inp.get("sonar_map_m"),
             angles_rad=f.angles_rad,
             mask=network_mask(f, config) if fov_only else None,
         )
@@ -566,6 +587,7 @@ def indoor_dataset(
                 lidar_m=ds.lidar_m, sonar_m=ds.sonar_m, camera_m=ds.camera_m,
                 angle_rad=ds.angle_rad, truth_m=ds.truth_m, scan_index=ds.scan_index + offset,
                 cone_min_m=ds.cone_min_m, ratio_m=ds.ratio_m, context_m=ds.context_m,
+                sonar_map_m=ds.sonar_map_m,
             )
         )  # fmt: skip
         offset += f.n_scans
@@ -580,6 +602,7 @@ def indoor_dataset(
         lidar_m=cat("lidar_m"), sonar_m=cat("sonar_m"), camera_m=cat("camera_m"),
         angle_rad=cat("angle_rad"), truth_m=cat("truth_m"), scan_index=cat("scan_index"),
         cone_min_m=cat("cone_min_m"), ratio_m=cat("ratio_m"), context_m=cat("context_m"),
+        sonar_map_m=cat("sonar_map_m"),
     )  # fmt: skip
 
 

@@ -25,6 +25,13 @@ wall at range ``r`` crosses the glass at ``r · c_g / c_w`` (:func:`ratio_ranges
 from the LiDAR origin is the ``n·s`` term). Where the sonar hears nothing (``inf``) it is the
 beam's own range; ``nan`` where the beam sees nothing or the cone holds no point.
 
+``sonar_map`` is a third derived input (our defaults), the only one with memory: the range along
+the beam to the first occupied cell of a sonar evidence grid accumulated over the recording in the
+``odom`` frame (:mod:`fusion.sonar_map`): arcs heard from different poses intersect on the
+obstacle, so it says *where* in the cone the echo is. It needs the whole causal sequence, so it is
+computed outside this module (:func:`fusion.indoor.load_indoor`, :class:`ScanNNModule`) and passed
+in as ``sonar_map_m``.
+
 ``context_beams = k`` adds neighbour context: the normalised LiDAR (and, when the network takes
 it, camera) ranges of the ``k`` beams on either side (``<sensor>_ctx-k … _ctx+k``, 0.0 missing;
 the scan wraps when it covers a full turn, :func:`neighbour_ranges`), so a per-beam network can
@@ -50,7 +57,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
-from fusion.depth import beams_in_fov
+from fusion.depth import beams_in_fov, rotation_matrix
 from fusion.errors import FusionError, ModelError, ModuleConfigError
 from fusion.module import ModuleFrame
 from fusion.products import Product, Scan
@@ -65,6 +72,8 @@ from fusion.rule import (
 
 if TYPE_CHECKING:
     import torch
+
+    from fusion.sonar_map import SonarEvidenceMap
 
 __all__ = [
     "CONTEXT_SENSORS",
@@ -94,8 +103,8 @@ __all__ = [
 F32 = npt.NDArray[np.float32]
 I64 = npt.NDArray[np.int64]
 
-SENSORS = ("lidar", "sonar", "camera", "cone_min", "ratio")
-DERIVED = ("cone_min", "ratio")
+SENSORS = ("lidar", "sonar", "camera", "cone_min", "ratio", "sonar_map")
+DERIVED = ("cone_min", "ratio", "sonar_map")
 """Inputs computed from the others (need ``sonar``)."""
 CONTEXT_SENSORS = ("lidar", "camera")
 """Sensors whose neighbour beams ``context_beams`` adds (those among the inputs)."""
@@ -267,6 +276,7 @@ def make_features(
     ratio_m: npt.ArrayLike | None = None,
     context_m: npt.ArrayLike | None = None,
     angles_rad: npt.ArrayLike | None = None,
+    sonar_map_m: npt.ArrayLike | None = None,
 ) -> F32:
     """Features ``(..., F) float32`` of beams of any shape (``(B,)``, ``(S, B)``, ``(N,)``).
 
@@ -274,7 +284,7 @@ def make_features(
     (:func:`neighbour_ranges` of each, concatenated); required when the network has context.
     """
     given = {"lidar": lidar_m, "sonar": sonar_m, "camera": camera_m, "cone_min": cone_min_m,
-             "ratio": ratio_m}  # fmt: skip
+             "ratio": ratio_m, "sonar_map": sonar_map_m}  # fmt: skip
     shape: tuple[int, ...] | None = None
     for v in given.values():
         if v is not None:
@@ -422,6 +432,7 @@ def scan_inputs(
     camera_m: npt.ArrayLike | None = None,
     angles_rad: npt.ArrayLike | None = None,
     sonar_xy_m: npt.ArrayLike | None = None,
+    sonar_map_m: npt.ArrayLike | None = None,
 ) -> dict[str, F32]:
     """Per-beam inputs of a network from raw scans ``(..., B)``: the keyword arguments of
     :func:`make_features` / :meth:`TrainedModel.predict` (``lidar_m``, ``sonar_m`` …,
@@ -430,6 +441,8 @@ def scan_inputs(
     ``sonar_beams_m`` ``(..., K, B)``: each sonar on the beams (``nan`` outside its cone); the
     sonar input is their :func:`fusion.sonar.combine_beams`. ``angles_rad`` ``(B,)`` is needed by
     ``ratio`` and ``use_angle`` networks, ``sonar_xy_m`` ``(K, 2)`` by ``ratio``.
+    ``sonar_map_m`` ``(..., B)``: the ``sonar_map`` ranges (:mod:`fusion.sonar_map`, stateful,
+    so computed by the caller); required by a network that takes ``sonar_map``.
     """
     lidar = np.asarray(lidar_m, dtype=np.float32)
     b = lidar.shape[-1]
@@ -452,6 +465,16 @@ def scan_inputs(
                 raise FusionError("the ratio input needs the beam angles: pass angles_rad")
             xy = sonar_xy_m if sonar_beams_m is not None else None
             out["ratio_m"] = ratio_ranges(sb, lidar, cam, angles_rad=angles_rad, sonar_xy_m=xy)
+        if "sonar_map" in uses:
+            if sonar_map_m is None:
+                raise FusionError(
+                    "this network takes sonar_map: pass sonar_map_m (fusion.sonar_map needs the "
+                    "odometry pose and the readings of the whole recording)"
+                )
+            smap = np.asarray(sonar_map_m, dtype=np.float32)
+            if smap.shape != lidar.shape:
+                raise FusionError(f"sonar_map has shape {smap.shape}, expected {lidar.shape}")
+            out["sonar_map_m"] = smap
     sensors = context_sensors(config)
     if sensors:
         wrap = True
@@ -486,6 +509,8 @@ class BeamDataset:
     """``None``: not computed (needed by the ``ratio`` input)."""
     context_m: F32 | None = None
     """``(N, C)`` neighbour ranges (:func:`scan_inputs`); needed with ``context_beams``."""
+    sonar_map_m: F32 | None = None
+    """``None``: not computed (needed by the ``sonar_map`` input)."""
 
     def __len__(self) -> int:
         return int(self.truth_m.shape[0])
@@ -502,6 +527,7 @@ def beam_dataset(
     mask: npt.ArrayLike | None = None,
     ratio_m: npt.ArrayLike | None = None,
     context_m: npt.ArrayLike | None = None,
+    sonar_map_m: npt.ArrayLike | None = None,
 ) -> BeamDataset:
     """Rows from aligned per-scan arrays ``(S, B)`` (sonar/camera: per beam, ``nan`` where unseen).
 
@@ -536,6 +562,7 @@ def beam_dataset(
         scan_index=rows.astype(np.int64),
         cone_min_m=None if cone_min_m is None else opt(cone_min_m)[rows, cols],
         ratio_m=None if ratio_m is None else opt(ratio_m)[rows, cols],
+        sonar_map_m=None if sonar_map_m is None else opt(sonar_map_m)[rows, cols],
         context_m=None
         if context_m is None
         else np.asarray(context_m, dtype=np.float32).reshape(s, b, -1)[rows, cols],
@@ -625,6 +652,7 @@ class TrainedModel:
         angles_rad: npt.ArrayLike | None = None,
         ratio_m: npt.ArrayLike | None = None,
         context_m: npt.ArrayLike | None = None,
+        sonar_map_m: npt.ArrayLike | None = None,
     ) -> F32:
         """Fused ranges in metres, same shape as the inputs (``(B,)`` or ``(S, B)``), batched."""
         import torch
@@ -632,6 +660,7 @@ class TrainedModel:
         x = make_features(
             self.config, lidar_m=lidar_m, sonar_m=sonar_m, camera_m=camera_m,
             cone_min_m=cone_min_m, ratio_m=ratio_m, context_m=context_m, angles_rad=angles_rad,
+            sonar_map_m=sonar_map_m,
         )  # fmt: skip
         self.model.eval()
         with torch.inference_mode():
@@ -648,15 +677,17 @@ class TrainedModel:
         angles_rad: npt.ArrayLike | None = None,
         fov_mask: npt.ArrayLike | None = None,
         sonar_xy_m: npt.ArrayLike | None = None,
+        sonar_map_m: npt.ArrayLike | None = None,
     ) -> F32:
         """Fused scans ``(..., B)`` from raw per-scan inputs, evaluating only ``fov_mask`` beams.
 
         ``sonar_beams_m`` is ``(..., K, B)`` (each sonar on the beams, ``nan`` outside its cone);
         the sonar input is their :func:`fusion.sonar.combine_beams`, ``cone_min`` and ``ratio``
         are derived from them (:func:`scan_inputs`; ``sonar_xy_m`` ``(K, 2)``: the sonars'
-        positions in the scan frame, for ``ratio``). Beams outside ``fov_mask`` (``(B,)`` bool;
-        ``None``: all) are not evaluated: there
-        only the LiDAR sees, so its valid ranges pass through (``nan`` where it has no return).
+        positions in the scan frame, for ``ratio``; ``sonar_map_m`` ``(..., B)``: the
+        ``sonar_map`` ranges, for a network that takes them). Beams outside ``fov_mask``
+        (``(B,)`` bool; ``None``: all) are not evaluated: there only the LiDAR sees, so its valid
+        ranges pass through (``nan`` where it has no return).
         This is what makes the big network fast: the fusion FoV is about a quarter of the scan.
         """
         lidar = np.asarray(lidar_m, dtype=np.float32)
@@ -670,7 +701,7 @@ class TrainedModel:
         if fov.any():
             inputs = scan_inputs(
                 self.config, lidar_m=lidar, sonar_beams_m=sonar_beams_m, camera_m=camera_m,
-                angles_rad=angles_rad, sonar_xy_m=sonar_xy_m,
+                angles_rad=angles_rad, sonar_xy_m=sonar_xy_m, sonar_map_m=sonar_map_m,
             )  # fmt: skip
             picked = {
                 k: (v[..., fov, :] if k == "context_m" else v[..., fov]) for k, v in inputs.items()
@@ -783,6 +814,8 @@ def train(
         raise ModelError("this network takes cone_min: build the dataset with cone_min_m")
     if "ratio" in config.inputs and dataset.ratio_m is None:
         raise ModelError("this network takes ratio: build the dataset with ratio_m")
+    if "sonar_map" in config.inputs and dataset.sonar_map_m is None:
+        raise ModelError("this network takes sonar_map: build the dataset with sonar_map_m")
     if context_sensors(config) and dataset.context_m is None:
         raise ModelError("this network uses neighbour context: build the dataset with context_m")
     prev_threads = torch.get_num_threads()
@@ -798,6 +831,7 @@ def train(
             ratio_m=dataset.ratio_m,
             context_m=dataset.context_m,
             angles_rad=dataset.angle_rad,
+            sonar_map_m=dataset.sonar_map_m,
         )
         y_all = target_from_truth(dataset.truth_m, config.range_max_m)
         scans = np.unique(dataset.scan_index)
@@ -878,11 +912,19 @@ class ScanNNParams:
     fov_rad: tuple[float, float] | None = None
     """Evaluate the network only on these beams (``(lo, hi)`` in the scan frame, e.g. the fusion
     FoV); the LiDAR passes through elsewhere. ``None``: every beam."""
+    odom_frame: str = "odom"
+    """For a network that takes ``sonar_map``: the odometry frame its evidence grid lives in
+    (the LiDAR's pose in it comes from the frame's TF at the scan's stamp)."""
 
 
 class ScanNNModule:
     """Inputs ``lidar`` (Scan or LaserScan), ``sonar_left``/``sonar_right`` (filtered
-    RangeReadings), ``camera`` (Scan on the LiDAR's beams); output ``fused`` (Scan)."""
+    RangeReadings), ``camera`` (Scan on the LiDAR's beams); output ``fused`` (Scan).
+
+    A network that takes ``sonar_map`` makes the module stateful: it keeps the sonar evidence
+    grid of :mod:`fusion.sonar_map` across frames (:meth:`reset` clears it), fed as
+    :func:`fusion.sonar_map.sonar_map_ranges` feeds it, with the LiDAR's pose in
+    ``params.odom_frame`` from the frame's TF (``tf`` topics in the pipeline are required)."""
 
     name: ClassVar[str] = "scan_nn"
     inputs: ClassVar[tuple[str, ...]] = ("lidar", "sonar_left", "sonar_right", "camera")
@@ -894,6 +936,8 @@ class ScanNNModule:
         if not params.model_path:
             raise ModuleConfigError(self.name, "model_path", "a trained model file is required")
         self.model = TrainedModel.load(params.model_path, inputs=params.inputs)
+        self._grid: SonarEvidenceMap | None = None
+        self.reset()
 
     @classmethod
     def from_model(cls, model: TrainedModel, params: ScanNNParams | None = None) -> ScanNNModule:
@@ -901,10 +945,59 @@ class ScanNNModule:
         self = cls.__new__(cls)
         self.params = params if params is not None else ScanNNParams(model_path="")
         self.model = model
+        self._grid = None
+        self.reset()
         return self
 
     def reset(self) -> None:
-        """Stateless (the sonar filters upstream hold the state)."""
+        """Clear the sonar evidence grid (the only state; the sonar filters are upstream)."""
+        from fusion.sonar_map import SonarEvidenceMap
+
+        self._grid = SonarEvidenceMap() if "sonar_map" in self.model.config.inputs else None
+
+    def _sonar_map(
+        self,
+        scan: Scan,
+        readings: list[Any],
+        mounts: list[SonarMount],
+        frame: ModuleFrame,
+    ) -> F32:
+        """Feed this frame's readings to the grid, cast it along the beams, then add the scan."""
+        from fusion.sonar_map import SonarPose
+        from replay.errors import TransformError
+
+        grid = self._grid
+        if grid is None:
+            raise FusionError(f"{self.name}: the sonar map was not initialised (call reset())")
+        if frame.tf is None:
+            raise FusionError(
+                f"{self.name}: the network takes sonar_map, which needs the robot's pose in "
+                f"{self.params.odom_frame!r}: give the pipeline its TF topics (tf.topics)"
+            )
+        try:
+            pose = frame.tf.lookup_pose(self.params.odom_frame, scan.frame_id, scan.stamp_ns)
+        except TransformError:
+            pose = None
+        if pose is None:
+            xyyaw = (math.nan, math.nan, math.nan)
+        else:
+            axis = _rotation_x_axis(pose.rotation_xyzw)
+            xyyaw = (float(pose.translation_m[0]), float(pose.translation_m[1]),
+                     math.atan2(axis[1], axis[0]))  # fmt: skip
+        poses = sonar_poses_for_scan(scan, readings, mounts, frame)
+        for reading, mount, (xy, yaw) in zip(readings, mounts, poses, strict=True):
+            if reading is None:
+                continue
+            fov = mount.fov_rad if mount.fov_rad is not None else reading.field_of_view_rad
+            grid.update_sonar(
+                float(reading.range_m), pose_xyyaw=xyyaw,
+                sonar=SonarPose(xy_m=xy, yaw_rad=yaw, fov_rad=float(fov)),
+            )  # fmt: skip
+        out = grid.cast(angles_rad=scan.angles_rad, pose_xyyaw=xyyaw)
+        r = scan.ranges_m
+        ok = np.isfinite(r) & (r >= scan.range_min_m) & (r <= scan.range_max_m)
+        grid.update_lidar(np.where(ok, r, np.nan), angles_rad=scan.angles_rad, pose_xyyaw=xyyaw)
+        return out
 
     def step(self, frame: ModuleFrame) -> Mapping[str, Product]:
         lidar = frame.get("lidar")
@@ -922,6 +1015,11 @@ class ScanNNModule:
             if camera.shape != scan.ranges_m.shape:
                 n_cam, n_lidar = camera.shape[0], scan.ranges_m.shape[0]
                 raise FusionError(f"{self.name}: camera has {n_cam} beams, LiDAR {n_lidar}")
+        sonar_map = (
+            self._sonar_map(scan, readings, mounts, frame)
+            if "sonar_map" in self.model.config.inputs
+            else None
+        )
         fused = self.model.fuse(
             lidar_m=scan.ranges_m,
             sonar_beams_m=sonar_beams,
@@ -929,6 +1027,7 @@ class ScanNNModule:
             angles_rad=scan.angles_rad,
             fov_mask=beams_in_fov(scan.angles_rad, self.params.fov_rad),
             sonar_xy_m=[xy for xy, _yaw in sonar_poses_for_scan(scan, readings, mounts, frame)],
+            sonar_map_m=sonar_map,
         )
         return {
             "fused": Scan(
@@ -941,3 +1040,9 @@ class ScanNNModule:
                 range_max_m=scan.range_max_m,
             )
         }
+
+
+def _rotation_x_axis(rotation_xyzw: tuple[float, float, float, float]) -> tuple[float, float]:
+    """The x and y components of the rotated x axis (for the yaw of a pose)."""
+    r = rotation_matrix(rotation_xyzw)
+    return float(r[0, 0]), float(r[1, 0])

@@ -58,6 +58,13 @@ def test_extraction_shapes_masks_and_glass(test_frames) -> None:  # type: ignore
     low = (mat == 2) & f.camera_fov_mask
     assert np.mean(np.abs(f.camera_m[low] - f.truth_m[low]) < 0.05) > 0.7
     assert np.mean(np.abs(lidar[low] - f.truth_m[low]) < 0.05) < 0.05
+    # the sonar evidence grid (odometry poses, causal) puts the glass where the truth is, which
+    # the LiDAR almost never does (measured: 79 % of the glass beams in the FoV within 10 cm)
+    assert f.sonar_map_m.shape == f.lidar_m.shape and not np.isnan(f.sonar_map_m).any()
+    glass_fov = glass & f.fov_mask
+    smap = np.minimum(f.sonar_map_m, 3.5)
+    assert np.mean(np.abs(smap[glass_fov] - f.truth_m[glass_fov]) < 0.1) > 0.6
+    assert np.mean(np.abs(lidar[glass_fov] - f.truth_m[glass_fov]) < 0.1) < 0.3
 
 
 def test_sonar_filter_on_the_real_recording(test_frames) -> None:  # type: ignore[no-untyped-def]
