@@ -17,8 +17,23 @@ __all__ = [
 ]
 
 
+def _restore(cls: type[FusionReplayError], message: str, state: dict[str, object]) -> Exception:
+    err = cls.__new__(cls)
+    Exception.__init__(err, message)
+    err.__dict__.update(state)
+    return err
+
+
 class FusionReplayError(Exception):
-    """Root of every error fusion-replay raises on purpose."""
+    """Root of every error fusion-replay raises on purpose.
+
+    Subclasses build their message from facts (``RecordingError(path, reason, offset=...)``);
+    pickling keeps the message and those facts, so an error raised in a worker process (``compare
+    --jobs N``, Ray) reaches the parent as itself.
+    """
+
+    def __reduce__(self) -> tuple[object, ...]:
+        return (_restore, (type(self), str(self), dict(self.__dict__)))
 
 
 class ReplayError(FusionReplayError):

@@ -87,3 +87,26 @@ def test_python_m_replay_and_version() -> None:
     for command in ("info", "view", "run", "simulate", "train", "demo", "metrics", "compare",
                     "report"):
         assert command in proc.stdout
+
+
+def test_errors_survive_pickling() -> None:
+    """Errors raised in worker processes (compare --jobs N, Ray) reach the parent intact."""
+    import pickle
+
+    from fusion.errors import ModuleConfigError
+    from metrics.errors import FormatError
+    from metrics.experiment import ExperimentError
+    from replay.errors import ConfigError, RecordingError, TopicNotFoundError
+
+    for err in (
+        RecordingError("/x.bag", "truncated", offset=12),
+        TopicNotFoundError("/x.bag", "/scan", ["/odom"]),
+        ConfigError("p.toml", "sync.policy", "unknown policy"),
+        ModuleConfigError("clip", "max_range_m", "must be positive"),
+        FormatError("gt.txt", 3, "expected 10 fields"),
+        ExperimentError("exp.toml", "strategy rule", "boom"),
+    ):
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is type(err)
+        assert str(back) == str(err)
+        assert back.__dict__ == err.__dict__
