@@ -150,6 +150,7 @@ class McapBackend:
         self._channels: dict[int, _ChannelRec] = {}
         self._chunks: list[_ChunkIdx] = []
         self._indexed = False
+        self._sequential_sorted = True
         self._progress: Callable[[int], None] = _no_progress
         try:
             if not self._read_summary():
@@ -435,7 +436,10 @@ class McapBackend:
         end_ns: int | None,
     ) -> Iterator[RawItem]:
         if not self._indexed:
-            yield from self._iter_sequential(channel_ids, start_ns, end_ns, count_only=False)
+            if self._sequential_sorted:
+                yield from self._iter_sequential(channel_ids, start_ns, end_ns, count_only=False)
+            else:
+                yield from self._iter_unsorted(channel_ids, start_ns, end_ns)
             return
         chunks = [
             c
@@ -505,6 +509,10 @@ class McapBackend:
         pending: list[tuple[int, int, int, memoryview]] = []
         order = 0
         report = self._salvage
+        # Per record of the data section (a chunk or a lone message): its time span, to tell
+        # whether yielding sorted per record is globally sorted.
+        span = [1 << 64, -1]
+        prev_max = -1
 
         def handle(op: int, data: memoryview, s: int, e: int) -> None:
             nonlocal order
@@ -518,6 +526,8 @@ class McapBackend:
                 cid, _seq, log_ns, _pub = _MSG.unpack_from(data, s)
                 order += 1
                 if count_only:
+                    span[0] = min(span[0], log_ns)
+                    span[1] = max(span[1], log_ns)
                     rec = self._channels.get(cid)
                     if rec is not None:
                         rec.count += 1
@@ -559,6 +569,11 @@ class McapBackend:
             if pos // _DROP_EVERY != stop // _DROP_EVERY:
                 self._drop_pages()
             self._progress(stop - pos)
+            if count_only and span[1] >= 0:
+                if span[0] < prev_max:
+                    self._sequential_sorted = False
+                prev_max = max(prev_max, span[1])
+                span[0], span[1] = 1 << 64, -1
             pos = stop
             if pending and not count_only:
                 pending.sort()
@@ -569,6 +584,74 @@ class McapBackend:
                     elif report is not None:
                         report.skipped_records += 1
                 pending.clear()
+
+    def _iter_unsorted(
+        self,
+        channel_ids: frozenset[int] | None,
+        start_ns: int | None,
+        end_ns: int | None,
+    ) -> Iterator[RawItem]:
+        """Messages of a file without an index whose records are not in time order: an index
+        of (log time, record, offset) is built in one pass (24 bytes a message), then the
+        messages are read in stably sorted order, one decompressed chunk kept at a time."""
+        from array import array
+
+        buf = self._buf
+        times, units, offsets = array("q"), array("q"), array("q")
+        for unit, data, s0, e0 in self._units():
+            for op, s, _e in _records(data, s0, e0):
+                if op == OP_MESSAGE:
+                    times.append(_MSG.unpack_from(data, s)[2])
+                    units.append(unit)
+                    offsets.append(s)
+        order = np.argsort(np.frombuffer(times, dtype=np.int64), kind="stable")
+        channels = self._channel_objs
+        cached: tuple[int, memoryview] = (-1, buf)
+        for i in order.tolist():
+            log_ns = times[i]
+            if (start_ns is not None and log_ns < start_ns) or (
+                end_ns is not None and log_ns >= end_ns
+            ):
+                continue
+            unit = units[i]
+            if cached[0] != unit:
+                cached = (unit, self._unit_data(unit))
+            data = cached[1]
+            s = offsets[i]
+            cid = _U16.unpack_from(data, s)[0]
+            channel = channels.get(cid)
+            if channel is None or (channel_ids is not None and cid not in channel_ids):
+                continue
+            (length,) = _U64.unpack_from(data, s - 8)
+            yield (channel, log_ns, data[s + _MSG.size : s + length])
+
+    def _units(self) -> Iterator[tuple[int, memoryview, int, int]]:
+        """(record position, buffer, start, end) of each intact chunk or lone record."""
+        buf = self._buf
+        size = len(buf)
+        pos = self._read_header()
+        while pos + 9 <= size:
+            op, length = _REC.unpack_from(buf, pos)
+            stop = pos + 9 + length
+            if op in (OP_FOOTER, OP_DATA_END) or stop > size:
+                break
+            if op == OP_CHUNK:
+                try:
+                    data, s0, e0 = self._decompress(buf, pos + 9, stop, pos)
+                except (RecordingError, _TruncatedError):
+                    pos = stop
+                    continue
+                yield pos, data, s0, e0
+            else:
+                yield pos, buf, pos, stop
+            pos = stop
+
+    def _unit_data(self, unit: int) -> memoryview:
+        buf = self._buf
+        op, length = _REC.unpack_from(buf, unit)
+        if op == OP_CHUNK:
+            return self._decompress(buf, unit + 9, unit + 9 + length, unit)[0]
+        return buf
 
     def _drop_pages(self) -> None:
         """Drop the map's pages from this process's resident set (the summary and message

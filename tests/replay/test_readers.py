@@ -585,3 +585,36 @@ def test_compressed_ros2_bags(tmp_path: Path, storage: str, mode: str) -> None:
     for i, m in enumerate(msgs):
         same(m.data, _scan(store, i), f"scan {i}")
     assert sorted(p.name for p in path.iterdir()) == before  # decompressed elsewhere
+
+
+@pytest.mark.parametrize("chunked", [False, True])
+def test_unindexed_out_of_order_mcap_is_read_in_time_order(tmp_path: Path, chunked: bool) -> None:
+    """No chunk index (unchunked, or the summary left out): a sequential read must still yield
+    log-time order, across records and chunks."""
+    from mcap.writer import IndexType, Writer
+
+    path = tmp_path / "u.mcap"
+    times = [5, 1, 9, 3, 7, 2, 8, 0, 6, 4] * 4
+    with path.open("wb") as f:
+        writer = Writer(f, use_chunking=chunked, chunk_size=120, use_summary_offsets=False,
+                        repeat_channels=False, repeat_schemas=False,
+                        index_types=IndexType.NONE)
+        writer.start(profile="", library="test")
+        sid = writer.register_schema(name="S", encoding="jsonschema", data=b"{}")
+        a = writer.register_channel(topic="/a", schema_id=sid, message_encoding="json")
+        b = writer.register_channel(topic="/b", schema_id=sid, message_encoding="json")
+        for k, t in enumerate(times):
+            writer.add_message(a if k % 2 else b, log_time=t, publish_time=t,
+                               data=json.dumps({"k": k}).encode())
+        writer.finish()
+    with open_recording(path) as rec:
+        backend = rec._backends[0]
+        assert not backend._indexed and not backend._sequential_sorted  # the path under test
+        msgs = list(rec.messages())
+        only_a = [m.data.k for m in rec.messages(topics=["/a"], start=2, end=8)]
+    assert [m.log_time_ns for m in msgs] == sorted(times)
+    # Stable: equal times keep file order.
+    assert [m.data.k for m in msgs if m.log_time_ns == 5] == [k for k, t in enumerate(times)
+                                                               if t == 5]
+    assert only_a == [k for k, t in sorted(enumerate(times), key=lambda kt: kt[1])
+                      if k % 2 and 2 <= t < 8]
