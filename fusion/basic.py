@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Mapping
@@ -64,11 +65,7 @@ class RangeClipModule:
         ranges = scan.ranges_m.astype(np.float32, copy=True)
         bad = ~((ranges >= lo) & (ranges <= hi))
         ranges[bad] = np.nan
-        clipped = Scan(
-            stamp_ns=scan.stamp_ns, frame_id=scan.frame_id, angle_min_rad=scan.angle_min_rad,
-            angle_increment_rad=scan.angle_increment_rad, ranges_m=ranges,
-            range_min_m=lo, range_max_m=hi,
-        )
+        clipped = dataclasses.replace(scan, ranges_m=ranges, range_min_m=lo, range_max_m=hi)
         n = max(int(ranges.shape[0]), 1)
         stats = Scalars(stamp_ns=scan.stamp_ns,
                         values={"valid_fraction": float((~bad).sum()) / n})

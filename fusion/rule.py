@@ -19,6 +19,7 @@ Output ``(B,) float32``: the fused range, ``+inf`` for no return, ``nan`` where 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -235,14 +236,4 @@ class RuleFusionModule:
         camera = frame.get("camera")
         cam = as_scan(camera).ranges_m if camera is not None else None
         fused = fuse_rule(scan.ranges_m, sonars_m=sonars, camera_m=cam, params=self.params)
-        return {
-            "fused": Scan(
-                stamp_ns=scan.stamp_ns,
-                frame_id=scan.frame_id,
-                angle_min_rad=scan.angle_min_rad,
-                angle_increment_rad=scan.angle_increment_rad,
-                ranges_m=fused,
-                range_min_m=scan.range_min_m,
-                range_max_m=scan.range_max_m,
-            )
-        }
+        return {"fused": dataclasses.replace(scan, ranges_m=fused)}

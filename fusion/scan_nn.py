@@ -48,6 +48,7 @@ torch is imported inside the functions that need it, so importing this module is
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -1029,17 +1030,7 @@ class ScanNNModule:
             sonar_xy_m=[xy for xy, _yaw in sonar_poses_for_scan(scan, readings, mounts, frame)],
             sonar_map_m=sonar_map,
         )
-        return {
-            "fused": Scan(
-                stamp_ns=scan.stamp_ns,
-                frame_id=scan.frame_id,
-                angle_min_rad=scan.angle_min_rad,
-                angle_increment_rad=scan.angle_increment_rad,
-                ranges_m=fused,
-                range_min_m=scan.range_min_m,
-                range_max_m=scan.range_max_m,
-            )
-        }
+        return {"fused": dataclasses.replace(scan, ranges_m=fused)}
 
 
 def _rotation_x_axis(rotation_xyzw: tuple[float, float, float, float]) -> tuple[float, float]:
