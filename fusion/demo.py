@@ -9,6 +9,10 @@ into ``--out DIR`` (default ``out/demo``):
   scan, each strategy's fused scan under ``strategies/<name>/scan``, the occupancy maps as they
   grow (``strategies/<name>/map``) and per-frame error series (``strategies/<name>/error``);
 * ``metrics.json`` — ``{"strategies": {name: {"rmse_m", "rmse_all_m", "mae_m", …}}, "maps": …}``;
+  ``rmse_single_surface_m`` / ``rmse_mixed_m`` split the FoV beams by whether one surface fills
+  their sonar cones (:func:`metrics.ranging.cone_surface_masks`); ``"ideal_sonar"`` holds the same
+  scores with the recording's ideal sonar (``/ground_truth/sonar/*``) in place of the filtered
+  one, which separates what sonar noise costs from what one range per cone costs;
 * ``table.md`` — the same table as printed;
 * ``maps/<name>.pgm|.yaml|.png`` — each strategy's map built with the ground-truth poses;
 * ``fused.mcap`` — the input recording with ``/scan`` replaced by the best strategy's fused scan
@@ -88,8 +92,11 @@ def _load_models(models_dir: Path, *, retrain: bool, progress: bool) -> dict[str
 
 def _scores(pred: F32, frames: IndoorFrames, low: npt.NDArray[np.bool_],
             glass: npt.NDArray[np.bool_]) -> dict[str, float | int]:  # fmt: skip
-    from metrics.ranging import range_errors
+    from metrics.ranging import cone_surface_masks, range_errors
 
+    single, mixed = cone_surface_masks(frames.truth_m, frames.cone_masks())
+    one = range_errors(pred, frames.truth_m, mask=single)
+    mix = range_errors(pred, frames.truth_m, mask=mixed)
     fov = range_errors(pred, frames.truth_m, mask=frames.fov_mask)
     full = range_errors(pred, frames.truth_m)
     cam = range_errors(pred, frames.truth_m, mask=frames.camera_fov_mask)
@@ -104,17 +111,24 @@ def _scores(pred: F32, frames: IndoorFrames, low: npt.NDArray[np.bool_],
         "rmse_camera_fov_m": cam.rmse_m,
         "rmse_low_obstacles_m": lo.rmse_m,
         "rmse_glass_m": gl.rmse_m,
+        "rmse_single_surface_m": one.rmse_m,
+        "rmse_mixed_m": mix.rmse_m,
         "n_beams_fov": fov.n_beams,
+        "n_beams_single_surface": one.n_beams,
         "n_beams_low": lo.n_beams,
         "n_beams_glass": gl.n_beams,
     }
 
 
-def _table(metrics: Mapping[str, Mapping[str, Any]]) -> str:
-    cols = [("rmse_m", "RMSE FoV (m)"), ("rmse_all_m", "RMSE all (m)"),
-            ("rmse_camera_fov_m", "RMSE cam FoV (m)"), ("rmse_low_obstacles_m", "RMSE low (m)"),
-            ("rmse_glass_m", "RMSE glass (m)"), ("mae_m", "MAE FoV (m)"),
-            ("map_iou", "map IoU")]  # fmt: skip
+TABLE_COLUMNS = (
+    ("rmse_m", "RMSE FoV (m)"), ("rmse_all_m", "RMSE all (m)"),
+    ("rmse_camera_fov_m", "RMSE cam FoV (m)"), ("rmse_low_obstacles_m", "RMSE low (m)"),
+    ("rmse_glass_m", "RMSE glass (m)"), ("rmse_single_surface_m", "RMSE 1-surface (m)"),
+    ("rmse_mixed_m", "RMSE mixed (m)"), ("mae_m", "MAE FoV (m)"), ("map_iou", "map IoU"),
+)  # fmt: skip
+
+
+def _rows(metrics: Mapping[str, Mapping[str, Any]], cols: Any) -> list[str]:
     lines = ["| strategy | " + " | ".join(c[1] for c in cols) + " |",
              "|---|" + "---:|" * len(cols)]  # fmt: skip
     for name, row in metrics.items():
@@ -123,9 +137,24 @@ def _table(metrics: Mapping[str, Mapping[str, Any]]) -> str:
             v = row.get(key, math.nan)
             cells.append("-" if v is None or not math.isfinite(float(v)) else f"{float(v):.3f}")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _table(metrics: Mapping[str, Mapping[str, Any]],
+           ideal: Mapping[str, Mapping[str, Any]] | None = None,
+           single_share: float = math.nan) -> str:  # fmt: skip
+    lines = _rows(metrics, TABLE_COLUMNS)
     ref = ", ".join(f"{n} {v:g} m" for n, v in STUDY_REFERENCE_M.items())
-    lines += ["", f"FoV: the beams inside the two sonar cones. The study reported (RMSE, its own "
-              f"real runs, not comparable beam for beam): {ref}."]  # fmt: skip
+    share = f" ({single_share:.0%} of the FoV beams here)" if math.isfinite(single_share) else ""
+    lines += ["", "FoV: the beams inside the two sonar cones. 1-surface: beams whose cones one "
+              f"surface fills (true ranges within 5 %){share}; mixed: the other FoV beams, "
+              "where one sonar range cannot say where in the cone the echo is. The study "
+              "reported (RMSE, its own real runs, not comparable beam for beam): "
+              f"{ref}."]  # fmt: skip
+    if ideal:
+        lines += ["", "The same strategies fed the ideal sonar (/ground_truth/sonar/*: the same "
+                  "echo without noise, spikes or dropouts):", ""]  # fmt: skip
+        lines += _rows(ideal, TABLE_COLUMNS[:-1])
     return "\n".join(lines)
 
 
@@ -227,6 +256,18 @@ def run_demo(
         metrics: dict[str, dict[str, Any]] = {
             name: _scores(pred, frames, low, glass) for name, pred in fused.items()
         }
+        # the ablation: every sonar strategy with the ideal sonar, where the recording has it
+        ideal: dict[str, dict[str, Any]] = {}
+        if frames.has_ideal_sonar:
+            perfect = frames.with_ideal_sonar()
+            fused_ideal = fuse_all(perfect, models, strategies=[n for n in fused if n != "lidar"])
+            ideal = {name: _scores(pred, perfect, low, glass)
+                     for name, pred in fused_ideal.items()}  # fmt: skip
+        from metrics.ranging import cone_surface_masks
+
+        single, _mixed = cone_surface_masks(frames.truth_m, frames.cone_masks())
+        n_fov = int((frames.fov_mask[None, :] & ~np.isnan(frames.truth_m)).sum())
+        single_share = float(single.sum()) / n_fov if n_fov else math.nan
         # maps: every strategy with the ground-truth poses, scored against the layout's map
         map_yaml = _map_of(src)
         truth_map = load_map_server(map_yaml) if map_yaml is not None else None
@@ -321,12 +362,14 @@ def run_demo(
                     metrics[name]["map_iou"] = sc.iou
         best = min((n for n in fused if n != "lidar"), key=lambda n: float(metrics[n]["rmse_m"]))
         _write_fused(src, work / "fused.mcap", frames, fused[best])
-        table = _table(metrics)
+        table = _table(metrics, ideal, single_share)
         doc = {
             "recording": str(src),
             "frames": frames.n_scans,
             "fov": "sonar cones (rmse_m, mae_m); camera view (rmse_camera_fov_m)",
             "strategies": metrics,
+            "ideal_sonar": ideal,
+            "single_surface_share": single_share,
             "maps": map_scores,
             "best_strategy": best,
             "study_reference_rmse_m": STUDY_REFERENCE_M,

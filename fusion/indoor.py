@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -106,6 +106,7 @@ SCAN_TOPIC = "/scan"
 TRUTH_SCAN_TOPIC = "/ground_truth/scan"
 TRUTH_POSE_TOPIC = "/ground_truth/pose"
 SONAR_TOPICS = ("/sonar/left", "/sonar/right")
+IDEAL_SONAR_TOPICS = ("/ground_truth/sonar/left", "/ground_truth/sonar/right")
 CAMERA_TOPIC = "/camera/depth/points"
 TF_TOPICS = ("/tf", "/tf_static")
 SCAN_FRAME = "base_scan"
@@ -150,6 +151,9 @@ class IndoorFrames:
     """``(S, 2)`` last filtered reading (``nan`` unknown, ``inf`` no obstacle)."""
     sonar_beams_m: F32
     """``(S, 2, B)`` each filtered reading on the LiDAR's beams (``nan`` outside its cone)."""
+    sonar_ideal_m: F32
+    """``(S, 2)`` the last ``/ground_truth/sonar/{left,right}`` reading before each scan: the
+    ideal sonar (no noise; ``inf`` no echo; ``nan`` none, or a recording without it)."""
     sonar_map_m: F32
     """``(S, B)`` the causal sonar evidence grid ray-cast along each beam (``inf``: nothing
     within 3.5 m, ``nan``: no odometry pose yet), :func:`fusion.sonar_map.sonar_map_ranges`."""
@@ -199,6 +203,55 @@ class IndoorFrames:
         """``(S, B)`` the LiDAR with no-return beams as ``nan`` (0.0 → missing reading)."""
         return np.where(self.lidar_valid, self.lidar_m, np.nan).astype(np.float32)
 
+    @property
+    def has_ideal_sonar(self) -> bool:
+        """Whether the recording holds the ideal sonar (``/ground_truth/sonar/*``)."""
+        return bool(np.isfinite(self.sonar_ideal_m).any() or np.isinf(self.sonar_ideal_m).any())
+
+    def with_ideal_sonar(self) -> IndoorFrames:
+        """These frames with the ideal sonar in place of the filtered one: ``sonar_filtered_m``,
+        ``sonar_beams_m`` and ``sonar_map_m`` recomputed from ``sonar_ideal_m`` (unfiltered: it
+        has no noise). Every strategy then sees a perfect sonar, so what is left of its error
+        is the cost of one range per 30° cone (and of the other sensors)."""
+        if not self.has_ideal_sonar:
+            raise FusionError(
+                f"{self.source}: no /ground_truth/sonar/left|right (the ideal sonar); "
+                "recordings made by `fusion-replay simulate indoor` hold it"
+            )
+        angles = self.angles_rad
+        ideal = self.sonar_ideal_m.astype(np.float32)
+        beams = np.full(self.sonar_beams_m.shape, np.nan, dtype=np.float32)
+        for i in range(self.n_scans):
+            for k, m in enumerate(self.sonar_mounts):
+                beams[i, k] = sonar_to_beams(
+                    float(ideal[i, k]), angles_rad=angles, sonar_xy_in_lidar_m=m.xy_m,
+                    sonar_yaw_in_lidar_rad=m.yaw_rad, fov_rad=m.fov_rad,
+                )  # fmt: skip
+        sonars = [
+            SonarPose(xy_m=m.xy_m, yaw_rad=m.yaw_rad, fov_rad=m.fov_rad) for m in self.sonar_mounts
+        ]
+        smap = sonar_map_ranges(
+            pose_odom_xyyaw=self.pose_odom_xyyaw,
+            sonar_m=ideal,
+            sonars=sonars,
+            lidar_m=self.lidar_for_fusion(),
+            angles_rad=angles,
+        )
+        return replace(self, sonar_filtered_m=ideal, sonar_beams_m=beams, sonar_map_m=smap)
+
+    def cone_masks(self) -> Bool:
+        """``(K, B)`` which beams lie in each sonar's cone."""
+        angles = self.angles_rad
+        rows = [
+            np.isposinf(
+                sonar_to_beams(
+                    math.inf, angles_rad=angles, sonar_yaw_in_lidar_rad=m.yaw_rad, fov_rad=m.fov_rad
+                )
+            )
+            for m in self.sonar_mounts
+        ]
+        return np.asarray(rows, dtype=bool).reshape(len(self.sonar_mounts), self.n_beams)
+
     def take(self, n: int) -> IndoorFrames:
         """The first ``n`` scans."""
         k = max(0, min(int(n), self.n_scans))
@@ -215,6 +268,7 @@ class IndoorFrames:
             sonar_raw_m=self.sonar_raw_m[:k],
             sonar_filtered_m=self.sonar_filtered_m[:k],
             sonar_beams_m=self.sonar_beams_m[:k],
+            sonar_ideal_m=self.sonar_ideal_m[:k],
             sonar_map_m=self.sonar_map_m[:k],
             camera_m=self.camera_m[:k],
             camera_points_in_scan=self.camera_points_in_scan[:k],
@@ -284,6 +338,8 @@ def load_indoor(
     params = sonar_params if sonar_params is not None else INDOOR_SONAR_FILTER
     filters = [SonarFilter(params), SonarFilter(params)]
     sonar_state = np.full((2, 2), np.nan)  # (sonar, raw/filtered)
+    ideal_state = np.full(2, np.nan)  # the ideal sonar's last reading
+    ideal_rows: list[F32] = []
     sonar_frame = ["sonar_left_link", "sonar_right_link"]
     sonar_fov = [math.radians(30.0), math.radians(30.0)]
     scans: list[tuple[int, int, F32, F32]] = []  # stamp, log, ranges, sonar state
@@ -296,7 +352,7 @@ def load_indoor(
     with open_recording(src) as rec:
         available = {t.name for t in rec.topics} if hasattr(rec, "topics") else set()
         wanted = [SCAN_TOPIC, *SONAR_TOPICS, CAMERA_TOPIC, *TF_TOPICS, TRUTH_SCAN_TOPIC,
-                  TRUTH_POSE_TOPIC]  # fmt: skip
+                  TRUTH_POSE_TOPIC, *IDEAL_SONAR_TOPICS]  # fmt: skip
         topics = [t for t in wanted if not available or t in available]
         if SCAN_TOPIC not in topics:
             raise FusionError(f"{src}: no {SCAN_TOPIC} topic")
@@ -316,6 +372,8 @@ def load_indoor(
                     max_range_m=float(data.max_range),
                 )
                 sonar_state[k] = (float(data.range), value)
+            elif topic in IDEAL_SONAR_TOPICS:
+                ideal_state[IDEAL_SONAR_TOPICS.index(topic)] = float(data.range)
             elif topic == CAMERA_TOPIC:
                 xyz = np.asarray(data.xyz(finite_only=True), dtype=np.float32)
                 clouds.append((msg.log_time_ns, msg.stamp_ns, str(data.header.frame_id), xyz))
@@ -332,6 +390,7 @@ def load_indoor(
                 ranges = np.array(data.ranges, dtype=np.float32)
                 scans.append((msg.stamp_ns, msg.log_time_ns, ranges,
                               sonar_state.astype(np.float32).copy()))  # fmt: skip
+                ideal_rows.append(ideal_state.astype(np.float32).copy())
                 scan_cloud.append(len(clouds) - 1)
             elif topic == TRUTH_SCAN_TOPIC:
                 truth[msg.stamp_ns] = np.array(data.ranges, dtype=np.float32)
@@ -447,6 +506,7 @@ def load_indoor(
         sonar_raw_m=state[:, :, 0].astype(np.float32),
         sonar_filtered_m=sonar_filtered,
         sonar_beams_m=sonar_beams,
+        sonar_ideal_m=np.stack(ideal_rows).astype(np.float32),
         sonar_map_m=sonar_map,
         camera_m=camera,
         camera_points_in_scan=tuple(points),

@@ -33,9 +33,9 @@ computed outside this module (:func:`fusion.indoor.load_indoor`, :class:`ScanNNM
 in as ``sonar_map_m``.
 
 ``context_beams = k`` adds neighbour context: the normalised LiDAR (and, when the network takes
-it, camera) ranges of the ``k`` beams on either side (``<sensor>_ctx-k … _ctx+k``, 0.0 missing;
-the scan wraps when it covers a full turn, :func:`neighbour_ranges`), so a per-beam network can
-see edges and slopes of what surrounds the beam.
+them, camera and ``sonar_map``) ranges of the ``k`` beams on either side (``<sensor>_ctx-k …
+_ctx+k``, 0.0 missing; the scan wraps when it covers a full turn, :func:`neighbour_ranges`), so a
+per-beam network can see edges and slopes of what surrounds the beam.
 
 With ``use_angle`` the beam's ``cos`` and ``sin`` follow. The target is the ground-truth range
 clipped to ``[0, range_max_m]`` (``inf`` → ``range_max_m``), in the same units; beams whose truth
@@ -107,7 +107,7 @@ I64 = npt.NDArray[np.int64]
 SENSORS = ("lidar", "sonar", "camera", "cone_min", "ratio", "sonar_map")
 DERIVED = ("cone_min", "ratio", "sonar_map")
 """Inputs computed from the others (need ``sonar``)."""
-CONTEXT_SENSORS = ("lidar", "camera")
+CONTEXT_SENSORS = ("lidar", "camera", "sonar_map")
 """Sensors whose neighbour beams ``context_beams`` adds (those among the inputs)."""
 FORMAT = "fusion-replay/scan-nn"
 FORMAT_VERSION = 1
@@ -190,10 +190,13 @@ PRESETS: Mapping[str, NNConfig] = {
     "study-lidar-camera-sonar": NNConfig(
         inputs=("lidar", "camera", "sonar"), hidden=(80,) * 50, epochs=150, lr=1e-3, batch_size=256
     ),
-    # Our defaults: the derived cone_min and ratio inputs, neighbour context (3 beams either
-    # side), shallower, residual on the LiDAR, cosine decay, best-validation checkpoint.
+    # Our defaults: the derived cone_min and ratio inputs, neighbour context, shallower,
+    # residual on the LiDAR, cosine decay, best-validation checkpoint. The LiDAR-Sonar network
+    # also takes the sonar evidence grid (sonar_map) and half a cone of context (15 beams
+    # either side, LiDAR and grid): on a 180 s test-layout run that took its FoV RMSE from
+    # 0.41 to 0.37 m; the three-sensor network got worse with them (0.25 -> 0.30 m).
     "lidar-sonar": NNConfig(
-        inputs=("lidar", "sonar", "cone_min", "ratio"),
+        inputs=("lidar", "sonar", "cone_min", "ratio", "sonar_map"),
         hidden=(64, 64, 64),
         epochs=30,
         lr=3e-3,
@@ -201,7 +204,7 @@ PRESETS: Mapping[str, NNConfig] = {
         residual=True,
         lr_schedule="cosine",
         keep_best=True,
-        context_beams=3,
+        context_beams=15,
     ),
     "lidar-camera-sonar": NNConfig(
         inputs=("lidar", "camera", "sonar", "cone_min", "ratio"),
@@ -483,8 +486,9 @@ def scan_inputs(
             a = np.asarray(angles_rad, dtype=np.float64)
             wrap = abs((a[1] - a[0]) * b - 2 * math.pi) < 1e-3
         parts = []
+        sources = {"lidar": lidar, "camera": cam, "sonar_map": out.get("sonar_map_m")}
         for s in sensors:
-            src = lidar if s == "lidar" else cam
+            src = sources[s]
             if src is None:
                 src = np.full(lidar.shape, np.nan, dtype=np.float32)
             parts.append(neighbour_ranges(src, config.context_beams, wrap=wrap))

@@ -13,6 +13,7 @@ Conventions, as a user of range scans expects them:
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,7 @@ import numpy.typing as npt
 
 from metrics.errors import MetricsError
 
-__all__ = ["RangeErrorSummary", "range_errors"]
+__all__ = ["RangeErrorSummary", "cone_surface_masks", "range_errors"]
 
 F64 = npt.NDArray[np.float64]
 
@@ -101,3 +102,50 @@ def range_errors(
         n_beams=int(e.size),
         tolerance_m=tolerance_m,
     )
+
+
+def cone_surface_masks(
+    truth_m: npt.ArrayLike,
+    cones: npt.ArrayLike,
+    *,
+    rel_tol: float = 0.05,
+    range_max_m: float = 3.5,
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """Split the beams inside wide-beam sensors' cones (sonars) by what fills each cone.
+
+    A sensor that reports one range for a whole cone (a sonar) can at best tell every beam of the
+    cone that range. A cone is *single-surface* in a scan when its true ranges (clipped to
+    ``range_max_m`` as :func:`range_errors` scores them) span at most ``rel_tol`` of the nearest
+    one: one range then describes every beam of it to within ``rel_tol`` (a flat surface square
+    to a 30° cone spans 3.5 %). Otherwise it is *mixed* (a box beside a far wall, a panel's edge).
+
+    Args:
+        truth_m: ``(S, B)`` ground-truth ranges (``nan`` beams belong to neither mask).
+        cones: ``(K, B)`` bool, the beams inside each of the ``K`` cones.
+
+    Returns:
+        ``(single, mixed)``, both ``(S, B)`` bool: a beam is ``single`` when every cone that holds
+        it is single-surface in that scan, ``mixed`` when it lies in a cone and is not single.
+    """
+    truth = np.atleast_2d(np.asarray(truth_m, dtype=np.float64))
+    cone = np.atleast_2d(np.asarray(cones, dtype=bool))
+    if cone.shape[-1] != truth.shape[-1]:
+        raise MetricsError(f"cones have {cone.shape[-1]} beams, truth {truth.shape[-1]}")
+    if not rel_tol >= 0 or not range_max_m > 0:
+        raise MetricsError("rel_tol must be >= 0 and range_max_m > 0")
+    t = np.minimum(np.nan_to_num(truth, nan=np.nan, posinf=range_max_m), range_max_m)
+    known = ~np.isnan(t)
+    single = np.ones(t.shape, dtype=bool)
+    inside = np.zeros(t.shape, dtype=bool)
+    for c in cone:
+        if not c.any():
+            continue
+        vals = np.where(c[None, :] & known, t, np.nan)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-nan rows: no truth that scan
+            lo, hi = np.nanmin(vals, axis=1), np.nanmax(vals, axis=1)
+        ok = np.isfinite(lo) & (hi - lo <= rel_tol * np.maximum(lo, 1e-9))
+        single &= ~c[None, :] | ok[:, None]
+        inside |= c[None, :]
+    inside &= known
+    return single & inside, inside & ~single

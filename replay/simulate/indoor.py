@@ -26,8 +26,10 @@ Frames (REP 105 / the TurtleBot3 URDF)
     ``base_link → sonar_{left,right}_link`` (0.085, ±0.08, 0.102) yawed ±0.17 rad,
     ``base_link → camera_link`` (0.06, 0.015, 0.12) and ``camera_link →
     camera_depth_optical_frame`` (the optical rotation: z forward, x right, y down). ``map →
-    odom`` is not published (the robot does not know it); ground truth is ``/ground_truth/pose``
-    (``base_footprint`` in ``map``; ``odom`` starts at the robot's start pose).
+    odom`` is not on ``/tf`` (the robot does not know it); ground truth is ``/ground_truth/pose``
+    (``base_footprint`` in ``map``; ``odom`` starts at the robot's start pose) and
+    ``/ground_truth/tf``, the true ``map → odom`` at the odometry rate (what a perfect localiser
+    would publish: add it to a pipeline's TF topics to see map-frame ground truth over the data).
 
 Sensor conventions
     ``/scan``: 360 beams, ``angle_min`` 0, 1° steps, 0.12-3.5 m; a beam without a valid return
@@ -42,6 +44,10 @@ Sensor conventions
     80 × 24 pinhole rays over 87° × 58°, depth 0.3-10 m, σ = 0.002 + 0.003 z² m along the ray;
     the floor is not returned (a ray that reaches the floor first yields no point), invalid rays
     are dropped (``is_dense`` true).
+    ``/ground_truth/sonar/*``: Range, the ideal sonar: the same nearest echo of the same rays at
+    the same instant as ``/sonar/*``, without noise, spikes, outliers or dropouts; ``+inf`` when
+    nothing is within 4 m (REP 117). Fusing it instead of the real sonar separates what sonar
+    noise costs from what the one-range-per-cone geometry costs.
     ``/ground_truth/map``: OccupancyGrid (latched, one message) equal to the PGM/YAML written
     beside the recording; every obstacle material, glass and low ones included, is occupied.
 
@@ -116,8 +122,14 @@ TOPICS: Mapping[str, str] = {
     "/ground_truth/scan": "sensor_msgs/msg/LaserScan",
     "/ground_truth/pose": "geometry_msgs/msg/PoseStamped",
     "/ground_truth/map": "nav_msgs/msg/OccupancyGrid",
+    "/ground_truth/sonar/left": "sensor_msgs/msg/Range",
+    "/ground_truth/sonar/right": "sensor_msgs/msg/Range",
+    "/ground_truth/tf": "tf2_msgs/msg/TFMessage",
 }
 LATCHED_TOPICS = frozenset({"/tf_static", "/ground_truth/map"})
+SAME_DELAY = "same"
+"""A message logged with the delay of the one before it (draws no random number, so adding
+ground-truth topics leaves every sensor message of a seed unchanged)."""
 
 # Rates (Hz) and first-stamp phase (s) of every periodic stream.
 SCAN_HZ = 5.0
@@ -1055,9 +1067,15 @@ def _generate(
                 vertical_half_angle_rad=SONAR_FOV_RAD / 2,
                 rng=rng_world,
             )
-            value = _sonar_noise(float(np.min(hits)), rng_sonar)
+            nearest_m = float(np.min(hits))
+            value = _sonar_noise(nearest_m, rng_sonar)
             topic = f"/sonar/{side}"
             out.append(("sonar", topic, msgs.range(stamp_ns, mount.child, value, topic)))
+            # the ideal sonar: the same echo without noise, spikes or dropouts (REP 117: +inf
+            # when nothing is within max_range); logged with the sonar's own delay
+            ideal_m = nearest_m if nearest_m <= SONAR_RANGE_M[1] else math.inf
+            topic = f"/ground_truth/sonar/{side}"
+            out.append((SAME_DELAY, topic, msgs.range(stamp_ns, mount.child, ideal_m, topic)))
         elif stream == "camera":
             origin, heading, z = _mount_pose(pos, yaw, CAMERA_MOUNT)
             dist = world.cast(
@@ -1102,10 +1120,33 @@ def _generate(
                 ]
             )
             out.append(("odom", "/tf", tf))
+            # the true map -> odom (what a perfect localiser would publish): ties the map-frame
+            # ground truth to the odom-frame data in a TF tree
+            yaw_mo = yaw - oyaw
+            cos_mo, sin_mo = math.cos(yaw_mo), math.sin(yaw_mo)
+            t_mo = (
+                pos[0] - (cos_mo * oxy[0] - sin_mo * oxy[1]),
+                pos[1] - (sin_mo * oxy[0] + cos_mo * oxy[1]),
+            )
+            map_odom = msgs.tf(
+                [
+                    msgs.transform(
+                        stamp_ns,
+                        parent="map",
+                        child="odom",
+                        xyz=(float(t_mo[0]), float(t_mo[1]), 0.0),
+                        q=_yaw_quaternion(yaw_mo),
+                        topic="/ground_truth/tf",
+                    )
+                ]
+            )
+            out.append((SAME_DELAY, "/ground_truth/tf", map_odom))
             topic = "/ground_truth/pose"
             out.append(("truth", topic, msgs.pose_stamped(stamp_ns, pos, yaw, topic)))
+        log_ns = stamp_ns
         for delay_stream, topic, msg in out:
-            log_ns = stamp_ns + _delay_ns(delay_stream, rng_delay)
+            if delay_stream != SAME_DELAY:  # ground truth riding on a sensor message draws none
+                log_ns = stamp_ns + _delay_ns(delay_stream, rng_delay)
             heapq.heappush(pending, (log_ns, order, topic, msg))
             order += 1
         while pending and pending[0][0] <= stamp_ns:

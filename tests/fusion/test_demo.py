@@ -29,9 +29,16 @@ def test_demo_end_to_end_on_a_short_run(shipped_dir: Path, tmp_path: Path) -> No
             assert isinstance(row[key], float) and math.isfinite(row[key]) and row[key] >= 0
     s = doc["strategies"]
     assert s["lidar_camera_sonar"]["rmse_m"] < s["lidar"]["rmse_m"]
+    # the FoV split by what fills the cones, and the ideal-sonar ablation (no LiDAR-only row)
+    assert 0 < doc["single_surface_share"] < 1
+    for row in s.values():
+        assert row["n_beams_single_surface"] > 0 and row["rmse_single_surface_m"] >= 0
+    assert set(doc["ideal_sonar"]) == {"rule", "lidar_sonar", "lidar_camera_sonar"}
+    assert doc["ideal_sonar"]["lidar_sonar"]["rmse_m"] != s["lidar_sonar"]["rmse_m"]
     assert set(doc["maps"]) == {"truth", *STRATEGIES} and doc["maps"]["truth"]["iou"] > 0
     table = (out / "table.md").read_text()
     assert all(f"| {n} |" in table for n in STRATEGIES)
+    assert "ideal sonar" in table and "RMSE 1-surface (m)" in table
     for n in ("truth", *STRATEGIES):
         assert (out / "maps" / f"{n}.pgm").stat().st_size > 0
         assert (out / "maps" / f"{n}.png").read_bytes()[:4] == b"\x89PNG"

@@ -106,11 +106,11 @@ def test_shipped_networks_beat_the_rule_on_the_test_layout(test_frames) -> None:
     err = {n: range_errors(p, f.truth_m, mask=f.fov_mask) for n, p in fused.items()}
     rmse = {n: e.rmse_m for n, e in err.items()}
     # inside the fusion FoV: both networks beat the rule-based baseline, which beats the LiDAR,
-    # and both are far below LiDAR-only (measured: lidar 0.877, rule 0.630, LS 0.529, LCS 0.357)
+    # and both are far below LiDAR-only (measured: lidar 0.877, rule 0.630, LS 0.456, LCS 0.357)
     assert rmse["rule"] < 0.8 * rmse["lidar"]
-    assert rmse["lidar_sonar"] < 0.92 * rmse["rule"]
+    assert rmse["lidar_sonar"] < 0.8 * rmse["rule"]
     assert rmse["lidar_camera_sonar"] < 0.7 * rmse["rule"]
-    assert rmse["lidar_sonar"] < 0.7 * rmse["lidar"]
+    assert rmse["lidar_sonar"] < 0.6 * rmse["lidar"]
     assert rmse["lidar_camera_sonar"] < 0.45 * rmse["lidar"]
     # the camera sees low obstacles the scan plane misses: LCS far better than LS there
     low = (beam_materials(f, "test") == 2) & f.camera_fov_mask
@@ -157,3 +157,40 @@ def test_train_spec_validation(shipped_dir: Path, tmp_path: Path) -> None:
     assert all(s["layout"] == "random" and "count" not in s for s in spec.simulate)
     with pytest.raises(FusionError, match="held out"):
         train_spec_from_dict({**doc, "simulate": [{"layout": "test"}]}, base_dir=tmp_path)
+
+
+def test_ideal_sonar_ablation(test_frames) -> None:  # type: ignore[no-untyped-def]
+    from dataclasses import replace
+
+    from fusion.errors import FusionError
+    from metrics.ranging import cone_surface_masks
+
+    f = test_frames
+    assert f.has_ideal_sonar and f.sonar_ideal_m.shape == (f.n_scans, 2)
+    perfect = f.with_ideal_sonar()
+    np.testing.assert_array_equal(perfect.sonar_filtered_m, f.sonar_ideal_m)
+    np.testing.assert_array_equal(perfect.lidar_m, f.lidar_m)
+    # the ideal sonar's beams lie where the real one's do, with other ranges
+    cones = f.cone_masks()
+    assert cones.shape == (2, f.n_beams) and (cones.any(axis=0) == f.fov_mask).all()
+    assert not np.allclose(np.nan_to_num(perfect.sonar_beams_m), np.nan_to_num(f.sonar_beams_m))
+    models = {n: TrainedModel.load(MODELS / f"{n}.pt") for n in ("lidar_sonar",
+              "lidar_camera_sonar")}  # fmt: skip
+    real = fuse_all(f, models)
+    ideal = fuse_all(perfect, models)
+    rmse = {n: range_errors(p, f.truth_m, mask=f.fov_mask).rmse_m for n, p in real.items()}
+    rmse_ideal = {n: range_errors(p, f.truth_m, mask=f.fov_mask).rmse_m for n, p in ideal.items()}
+    # a perfect sonar helps every sonar strategy a little, the networks by under 10 %: what is
+    # left is the cost of one range per 30° cone (measured: LS 0.456 -> 0.440, LCS 0.357 -> 0.341)
+    for n in ("rule", "lidar_sonar", "lidar_camera_sonar"):
+        assert 0.9 * rmse[n] < rmse_ideal[n] <= rmse[n]
+    # ... which the mixed cones show: there the error is far larger than where one surface
+    # fills the cone
+    single, mixed = cone_surface_masks(f.truth_m, cones)
+    assert single.any() and mixed.any() and not (single & mixed).any()
+    for n in ("lidar_sonar", "lidar_camera_sonar"):
+        one = range_errors(ideal[n], f.truth_m, mask=single).rmse_m
+        mix = range_errors(ideal[n], f.truth_m, mask=mixed).rmse_m
+        assert one < 0.6 * mix
+    with pytest.raises(FusionError, match="ideal sonar"):
+        replace(f, sonar_ideal_m=np.full_like(f.sonar_ideal_m, np.nan)).with_ideal_sonar()

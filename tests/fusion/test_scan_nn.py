@@ -214,7 +214,13 @@ def test_neighbour_context_and_a_derived_input_network(tmp_path: Path) -> None:
     assert np.isnan(ctx[0, 0]) and ctx[0, 1] == 1 and ctx[5, 0] == 4 and np.isnan(ctx[5, 1])
     cfg = NNConfig(inputs=("lidar", "camera", "sonar", "cone_min", "ratio"), hidden=(8,),
                    epochs=1, batch_size=64, context_beams=2, residual=True)  # fmt: skip
-    assert len(PRESETS["lidar-sonar"].inputs) == 4 and PRESETS["lidar-sonar"].context_beams > 0
+    ls = PRESETS["lidar-sonar"]
+    assert "sonar_map" in ls.inputs and ls.context_beams > 0
+    # the grid's neighbour beams are context too (after the LiDAR's)
+    ls_names = feature_names_of(ls)
+    k = ls.context_beams
+    offsets = [*range(-k, 0), *range(1, k + 1)]
+    assert ls_names[-2 * k :] == tuple(f"sonar_map_ctx{j:+d}" for j in offsets)
     names = feature_names_of(cfg)
     assert names[-8:] == (*(f"lidar_ctx{j:+d}" for j in (-2, -1, 1, 2)),
                           *(f"camera_ctx{j:+d}" for j in (-2, -1, 1, 2)))  # fmt: skip

@@ -108,6 +108,7 @@ def test_scan_nn_module_keeps_the_map_across_frames() -> None:
         ScanNNModule,
         ScanNNParams,
         beam_dataset,
+        neighbour_ranges,
         scan_inputs,
         train,
     )
@@ -123,15 +124,19 @@ def test_scan_nn_module_keeps_the_map_across_frames() -> None:
     smap = sonar_map_ranges(pose_odom_xyyaw=poses, sonar_m=sonar, sonars=mounts, lidar_m=lidar,
                             angles_rad=angles)  # fmt: skip
     assert np.isfinite(smap).any()
-    cfg = NNConfig(inputs=("lidar", "sonar", "sonar_map"), hidden=(8,), epochs=1, batch_size=64)
+    # with neighbour context: the LiDAR's and the grid's neighbour beams are features too
+    cfg = NNConfig(inputs=("lidar", "sonar", "sonar_map"), hidden=(8,), epochs=1, batch_size=64,
+                   context_beams=2)  # fmt: skip
     from fusion.sonar import sonar_to_beams
 
     sb = np.stack([[sonar_to_beams(float(sonar[i, k]), angles_rad=angles,
                                    sonar_yaw_in_lidar_rad=m.yaw_rad, fov_rad=m.fov_rad)
                     for k, m in enumerate(mounts)] for i in range(s)])  # fmt: skip
     inp = scan_inputs(cfg, lidar_m=lidar, sonar_beams_m=sb, angles_rad=angles, sonar_map_m=smap)
+    assert inp["context_m"].shape == (s, b, 8)
+    np.testing.assert_array_equal(inp["context_m"][:, :, 4:], neighbour_ranges(smap, 2))
     ds = beam_dataset(lidar_m=lidar, truth_m=lidar, sonar_m=inp["sonar_m"],
-                      sonar_map_m=inp["sonar_map_m"])  # fmt: skip
+                      sonar_map_m=inp["sonar_map_m"], context_m=inp["context_m"])  # fmt: skip
     model = train(ds, cfg, threads=1)
     expect = model.fuse(lidar_m=lidar, sonar_beams_m=sb, angles_rad=angles, sonar_map_m=smap)
     with pytest.raises(FusionError, match="sonar_map"):

@@ -100,6 +100,8 @@ def test_topics_counts_rates_and_delays(
         "/camera/depth/points": 10.0,
         "/odom": 25.0,
         "/ground_truth/pose": 25.0,
+        "/ground_truth/sonar/left": 15.0,
+        "/ground_truth/sonar/right": 15.0,
     }
     for topic, hz in expected_hz.items():
         stamps = np.array([_stamp_ns(m) for _t, m in messages[topic]])
@@ -110,7 +112,7 @@ def test_topics_counts_rates_and_delays(
         assert np.all(delays_s < 0.08)
     assert len(messages["/tf_static"]) == 1
     assert len(messages["/ground_truth/map"]) == 1
-    assert len(messages["/tf"]) == len(messages["/odom"])
+    assert len(messages["/tf"]) == len(messages["/odom"]) == len(messages["/ground_truth/tf"])
     log_times = [t for topic in messages for t, _m in messages[topic]]
     assert min(log_times) == START_NS
 
@@ -484,3 +486,54 @@ def test_random_layout_rooms_are_seeded_clear_and_hold_glass_before_walls(tmp_pa
     one = simulate_indoor(layout="random", duration_s=1.0, seed=5, out=tmp_path / "a.mcap")
     two = simulate_indoor(layout="random", duration_s=1.0, seed=5, out=tmp_path / "b.mcap")
     assert one.path.read_bytes() == two.path.read_bytes() and one.layout == "random"
+
+
+def test_ideal_sonar_is_the_real_sonar_without_noise(
+    decoded: dict[str, dict[str, list[tuple[int, Any]]]],
+) -> None:
+    messages = decoded["test"]
+    for side in ("left", "right"):
+        real = messages[f"/sonar/{side}"]
+        ideal = messages[f"/ground_truth/sonar/{side}"]
+        # one ideal reading per real one: same stamp, frame and log time (no delay drawn)
+        assert [(t, _stamp_ns(m), m.header.frame_id) for t, m in real] == [
+            (t, _stamp_ns(m), m.header.frame_id) for t, m in ideal
+        ]
+        r = np.array([m.range for _t, m in real])
+        i = np.array([m.range for _t, m in ideal])
+        assert np.all(np.isposinf(i) | ((i > 0.0) & (i <= 4.0)))  # no zeros, no spikes
+        # the real sonar is the ideal one plus noise (σ = 5 mm + 1 %) except for its spikes,
+        # outliers and zeros (about 11 % of the readings)
+        close = np.abs(r - i) <= 5 * (0.005 + 0.01 * np.where(np.isfinite(i), i, 4.0))
+        assert 0.8 <= close.mean() < 1.0
+        assert np.any((r == 4.0) & (i < 3.5))  # a spike the ideal sonar does not have
+
+
+def test_ground_truth_tf_ties_map_to_odom(
+    decoded: dict[str, dict[str, list[tuple[int, Any]]]],
+) -> None:
+    messages = decoded["test"]
+    odom = {_stamp_ns(m.transforms[0]): m.transforms[0] for _t, m in messages["/tf"]}
+    truth = {_stamp_ns(m): m.pose for _t, m in messages["/ground_truth/pose"]}
+    pairs = [m.transforms[0] for _t, m in messages["/ground_truth/tf"]]
+    assert len(pairs) == len(odom) == len(truth)
+    worst = 0.0
+    for mo in pairs:
+        assert (mo.header.frame_id, mo.child_frame_id) == ("map", "odom")
+        ob = odom[_stamp_ns(mo)].transform
+        # map -> base_footprint = (map -> odom) ∘ (odom -> base_footprint) = the true pose
+        t_mo = np.array([mo.transform.translation.x, mo.transform.translation.y, 0.0])
+        t_ob = np.array([ob.translation.x, ob.translation.y, 0.0])
+        p = t_mo + _quat_rotate(mo.transform.rotation, t_ob)
+        gt = truth[_stamp_ns(mo)].position
+        worst = max(worst, float(np.hypot(p[0] - gt.x, p[1] - gt.y)))
+        yaw = 2 * math.atan2(mo.transform.rotation.z, mo.transform.rotation.w) + 2 * math.atan2(
+            ob.rotation.z, ob.rotation.w
+        )
+        q = truth[_stamp_ns(mo)].orientation
+        gt_yaw = 2 * math.atan2(q.z, q.w)
+        assert math.remainder(yaw - gt_yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-6)
+    assert worst < 1e-6
+    # odometry drifts, so map -> odom is not constant
+    xs = [mo.transform.translation.x for mo in pairs]
+    assert max(xs) - min(xs) > 1e-4
