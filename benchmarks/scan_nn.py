@@ -12,9 +12,11 @@ network is evaluated only on its beams — the fusion FoV, 49 beams for LiDAR-So
 * ``single torch`` — ``fuse`` on one scan per call;
 * ``single numpy`` — one scan: :func:`fusion.scan_nn.scan_inputs`, features, the numpy MLP.
 
-Weights are untrained (speed does not depend on them). Run: ``python benchmarks/scan_nn.py``
-(the study's robot fused at 0.2 Hz; our goal: >= 500 scans/s for the study's 50 x 80 network on
-its 85 beams, batched, 2 threads).
+A network that takes ``sonar_map`` (the default LiDAR-Sonar) also runs the stateful sonar
+evidence grid once per scan; its rate is the last row (per-scan costs add: 1/total = 1/net +
+1/grid). Weights are untrained (speed does not depend on them).
+Run: ``python benchmarks/scan_nn.py`` (the study's robot fused at 0.2 Hz; our goal: >= 500
+scans/s for the study's 50 x 80 network on its 85 beams, batched, 2 threads).
 """
 
 from __future__ import annotations
@@ -80,7 +82,32 @@ def scans(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
         ],
         axis=1,
     ).astype(np.float32)
-    return {"lidar_m": lidar, "camera_m": camera, "sonar_beams_m": sb}
+    # the sonar_map ranges a stateful grid would give (their cost is the "sonar_map grid" row)
+    smap = np.where(rng.random((n, 360)) < 0.3, rng.uniform(0.2, 3.5, (n, 360)), np.inf)
+    return {"lidar_m": lidar, "camera_m": camera, "sonar_beams_m": sb,
+            "sonar_map_m": smap.astype(np.float32)}  # fmt: skip
+
+
+def grid_rate() -> float:
+    """Scans/s of the sonar evidence grid alone: both sonars' readings, the cast along the 360
+    beams and the LiDAR scan, as a ``sonar_map`` network's module does once per scan."""
+    from fusion.sonar_map import SonarEvidenceMap, SonarPose
+
+    rng = np.random.default_rng(1)
+    grid = SonarEvidenceMap()
+    sonars = [SonarPose(xy_m=xy, yaw_rad=yaw, fov_rad=math.radians(30)) for xy, yaw in SONARS]
+    lidar = rng.uniform(0.2, 3.5, 360)
+    k = [0]
+
+    def step() -> None:
+        pose = (0.01 * k[0], 0.0, 0.002 * k[0])
+        k[0] += 1
+        for m in sonars:
+            grid.update_sonar(float(rng.uniform(0.3, 3.0)), pose_xyyaw=pose, sonar=m)
+        grid.cast(angles_rad=ANGLES, pose_xyyaw=pose)
+        grid.update_lidar(lidar, angles_rad=ANGLES, pose_xyyaw=pose)
+
+    return rate(step, 1)
 
 
 def row(
@@ -135,6 +162,8 @@ def main() -> None:
             rates = row(cfg, mask, big, one)
             print(f"{name:26s}  {int(mask.sum()):12d}  "
                   + "  ".join(f"{r:12.0f}" for r in rates), flush=True)  # fmt: skip
+    print(f"{'sonar_map grid (per scan)':26s}  {360:12d}  {grid_rate():12.0f}   (the stateful "
+          "grid a sonar_map network adds per scan; the rows above take its ranges as given)")
 
 
 if __name__ == "__main__":
