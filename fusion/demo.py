@@ -90,11 +90,15 @@ def _load_models(models_dir: Path, *, retrain: bool, progress: bool) -> dict[str
     return models
 
 
-def _scores(pred: F32, frames: IndoorFrames, low: npt.NDArray[np.bool_],
-            glass: npt.NDArray[np.bool_]) -> dict[str, float | int]:  # fmt: skip
-    from metrics.ranging import cone_surface_masks, range_errors
+Mask = npt.NDArray[np.bool_]
 
-    single, mixed = cone_surface_masks(frames.truth_m, frames.cone_masks())
+
+def _scores(pred: F32, frames: IndoorFrames, low: Mask, glass: Mask,
+            cones: tuple[Mask, Mask]) -> dict[str, float | int]:  # fmt: skip
+    """The demo's scores of one strategy; ``cones`` the (single-surface, mixed) beam masks."""
+    from metrics.ranging import range_errors
+
+    single, mixed = cones
     one = range_errors(pred, frames.truth_m, mask=single)
     mix = range_errors(pred, frames.truth_m, mask=mixed)
     fov = range_errors(pred, frames.truth_m, mask=frames.fov_mask)
@@ -253,19 +257,21 @@ def run_demo(
         fused = fuse_all(frames, models)
         mat = beam_materials(frames, layout)
         low, glass = mat == 2, mat == 1
+        from metrics.ranging import cone_surface_masks
+
+        # the cones' split depends on the ground truth only: one for every strategy
+        cones = cone_surface_masks(frames.truth_m, frames.cone_masks())
         metrics: dict[str, dict[str, Any]] = {
-            name: _scores(pred, frames, low, glass) for name, pred in fused.items()
+            name: _scores(pred, frames, low, glass, cones) for name, pred in fused.items()
         }
         # the ablation: every sonar strategy with the ideal sonar, where the recording has it
         ideal: dict[str, dict[str, Any]] = {}
         if frames.has_ideal_sonar:
             perfect = frames.with_ideal_sonar()
             fused_ideal = fuse_all(perfect, models, strategies=[n for n in fused if n != "lidar"])
-            ideal = {name: _scores(pred, perfect, low, glass)
+            ideal = {name: _scores(pred, perfect, low, glass, cones)
                      for name, pred in fused_ideal.items()}  # fmt: skip
-        from metrics.ranging import cone_surface_masks
-
-        single, _mixed = cone_surface_masks(frames.truth_m, frames.cone_masks())
+        single = cones[0]
         n_fov = int((frames.fov_mask[None, :] & ~np.isnan(frames.truth_m)).sum())
         single_share = float(single.sum()) / n_fov if n_fov else math.nan
         # maps: every strategy with the ground-truth poses, scored against the layout's map

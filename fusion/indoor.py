@@ -218,39 +218,16 @@ class IndoorFrames:
                 f"{self.source}: no /ground_truth/sonar/left|right (the ideal sonar); "
                 "recordings made by `fusion-replay simulate indoor` hold it"
             )
-        angles = self.angles_rad
         ideal = self.sonar_ideal_m.astype(np.float32)
-        beams = np.full(self.sonar_beams_m.shape, np.nan, dtype=np.float32)
-        for i in range(self.n_scans):
-            for k, m in enumerate(self.sonar_mounts):
-                beams[i, k] = sonar_to_beams(
-                    float(ideal[i, k]), angles_rad=angles, sonar_xy_in_lidar_m=m.xy_m,
-                    sonar_yaw_in_lidar_rad=m.yaw_rad, fov_rad=m.fov_rad,
-                )  # fmt: skip
-        sonars = [
-            SonarPose(xy_m=m.xy_m, yaw_rad=m.yaw_rad, fov_rad=m.fov_rad) for m in self.sonar_mounts
-        ]
-        smap = sonar_map_ranges(
-            pose_odom_xyyaw=self.pose_odom_xyyaw,
-            sonar_m=ideal,
-            sonars=sonars,
-            lidar_m=self.lidar_for_fusion(),
-            angles_rad=angles,
-        )
+        beams, smap = _sonar_inputs(
+            ideal, self.sonar_mounts, angles_rad=self.angles_rad,
+            pose_odom_xyyaw=self.pose_odom_xyyaw, lidar_m=self.lidar_for_fusion(),
+        )  # fmt: skip
         return replace(self, sonar_filtered_m=ideal, sonar_beams_m=beams, sonar_map_m=smap)
 
     def cone_masks(self) -> Bool:
         """``(K, B)`` which beams lie in each sonar's cone."""
-        angles = self.angles_rad
-        rows = [
-            np.isposinf(
-                sonar_to_beams(
-                    math.inf, angles_rad=angles, sonar_yaw_in_lidar_rad=m.yaw_rad, fov_rad=m.fov_rad
-                )
-            )
-            for m in self.sonar_mounts
-        ]
-        return np.asarray(rows, dtype=bool).reshape(len(self.sonar_mounts), self.n_beams)
+        return _cone_rows(self.angles_rad, self.sonar_mounts)
 
     def take(self, n: int) -> IndoorFrames:
         """The first ``n`` scans."""
@@ -436,22 +413,16 @@ def load_indoor(
     lidar = np.stack([sc[2] for sc in scans]).astype(np.float32)
     truth_m = np.full((s, n_beams), np.nan, dtype=np.float32)
     state = np.stack([sc[3] for sc in scans])
-    sonar_beams = np.full((s, 2, n_beams), np.nan, dtype=np.float32)
     camera = np.full((s, n_beams), np.nan, dtype=np.float32)
     points: list[F32] = []
     pose_odom = np.full((s, 3), np.nan)
     pose_truth = np.full((s, 3), np.nan)
     empty = np.zeros((0, 3), dtype=np.float32)
     cam_fov = beams_in_fov(angles, FUSION_FOV_RAD)
-    for i, (stamp, log_ns, _r, st) in enumerate(scans):
+    for i, (stamp, log_ns, _r, _st) in enumerate(scans):
         t = truth.get(stamp)
         if t is not None and t.shape[0] == n_beams:
             truth_m[i] = t
-        for k, m in enumerate(mounts):
-            sonar_beams[i, k] = sonar_to_beams(
-                float(st[k, 1]), angles_rad=angles, sonar_xy_in_lidar_m=m.xy_m,
-                sonar_yaw_in_lidar_rad=m.yaw_rad, fov_rad=m.fov_rad,
-            )  # fmt: skip
         try:
             odom = tf.lookup(ODOM_FRAME, SCAN_FRAME, stamp)
         except TransformError:
@@ -486,13 +457,10 @@ def load_indoor(
         points.append(pts_scan if keep_points else empty)
     sonar_filtered = state[:, :, 1].astype(np.float32)
     lidar_ok = np.isfinite(lidar) & (lidar >= rmin) & (lidar <= rmax)
-    sonar_map = sonar_map_ranges(
-        pose_odom_xyyaw=pose_odom,
-        sonar_m=sonar_filtered,
-        sonars=[SonarPose(xy_m=m.xy_m, yaw_rad=m.yaw_rad, fov_rad=m.fov_rad) for m in mounts],
-        lidar_m=np.where(lidar_ok, lidar, np.nan),
-        angles_rad=angles,
-    )
+    sonar_beams, sonar_map = _sonar_inputs(
+        sonar_filtered, mounts, angles_rad=angles, pose_odom_xyyaw=pose_odom,
+        lidar_m=np.where(lidar_ok, lidar, np.nan).astype(np.float32),
+    )  # fmt: skip
     return IndoorFrames(
         source=str(src),
         stamps_ns=np.array([sc[0] for sc in scans], dtype=np.int64),
@@ -513,19 +481,50 @@ def load_indoor(
         pose_odom_xyyaw=pose_odom,
         pose_truth_xyyaw=pose_truth,
         sonar_mounts=tuple(mounts),
-        fov_mask=_cone_directions(angles, mounts),
+        fov_mask=np.any(_cone_rows(angles, mounts), axis=0),
         camera_fov_mask=beams_in_fov(angles, FUSION_FOV_RAD),
     )
 
 
-def _cone_directions(angles: F64, mounts: Sequence[SonarMountInScan]) -> Bool:
-    out = np.zeros(angles.shape, dtype=bool)
-    for m in mounts:
-        out |= np.isposinf(
-            sonar_to_beams(math.inf, angles_rad=angles, sonar_yaw_in_lidar_rad=m.yaw_rad,
-                           fov_rad=m.fov_rad)
-        )  # fmt: skip
-    return out
+def _cone_rows(angles: F64, mounts: Sequence[SonarMountInScan]) -> Bool:
+    """``(K, B)`` the beams inside each sonar's cone."""
+    rows = [
+        np.isposinf(
+            sonar_to_beams(
+                math.inf, angles_rad=angles, sonar_yaw_in_lidar_rad=m.yaw_rad, fov_rad=m.fov_rad
+            )
+        )
+        for m in mounts
+    ]
+    return np.asarray(rows, dtype=bool).reshape(len(mounts), angles.shape[0])
+
+
+def _sonar_inputs(
+    readings_m: F32,
+    mounts: Sequence[SonarMountInScan],
+    *,
+    angles_rad: F64,
+    pose_odom_xyyaw: F64,
+    lidar_m: F32,
+) -> tuple[F32, F32]:
+    """From each scan's sonar readings ``(S, K)``: the readings on the beams ``(S, K, B)``
+    (``nan`` outside each cone) and the causal ``sonar_map`` ranges ``(S, B)``."""
+    s = readings_m.shape[0]
+    beams = np.full((s, len(mounts), angles_rad.shape[0]), np.nan, dtype=np.float32)
+    for i in range(s):
+        for k, m in enumerate(mounts):
+            beams[i, k] = sonar_to_beams(
+                float(readings_m[i, k]), angles_rad=angles_rad, sonar_xy_in_lidar_m=m.xy_m,
+                sonar_yaw_in_lidar_rad=m.yaw_rad, fov_rad=m.fov_rad,
+            )  # fmt: skip
+    smap = sonar_map_ranges(
+        pose_odom_xyyaw=pose_odom_xyyaw,
+        sonar_m=readings_m,
+        sonars=[SonarPose(xy_m=m.xy_m, yaw_rad=m.yaw_rad, fov_rad=m.fov_rad) for m in mounts],
+        lidar_m=lidar_m,
+        angles_rad=angles_rad,
+    )
+    return beams, smap
 
 
 def beam_materials(frames: IndoorFrames, layout: str, *, seed: int = 0) -> I8:
