@@ -34,6 +34,7 @@ from metrics.results import (
 from replay.config import pipeline_from_dict
 from replay.errors import OutputError
 from replay.outputs import exclusive, output_errors, prepare_dir
+from replay.palette import strategy_rgb
 from replay.runner import Runner
 
 __all__ = ["CompareSummary", "compare", "run_experiment"]
@@ -54,6 +55,10 @@ def _is_cached(final: Path, job: Job) -> bool:
     if not (final / RESULT_FILE).is_file():
         return False
     return not (job.rrd and not (final / "strategy.rrd").is_file())
+
+
+def _label(job: Job) -> str:
+    return f"{job.recording} × {job.strategy}" + (f" (seed {job.seed})" if job.seeded else "")
 
 
 def run_experiment(
@@ -130,7 +135,7 @@ def _run_locked(
         final = finals[key]
         write_result_atomic(final, out.files)
         job = by_key[key]
-        say(f"  {job.recording} × {job.strategy}: {out.frames} frames in {out.wall_s:.1f} s")
+        say(f"  {_label(job)}: {out.frames} frames in {out.wall_s:.1f} s")
         if on_result is not None:
             on_result(job, final)
 
@@ -141,10 +146,13 @@ def _run_locked(
     listing = {
         "experiment": config.name,
         "source": Path(config.source).name,
-        "strategies": [{"name": s.name, "label": s.label} for s in config.strategies
-                       if not strategies or s.name in strategies],
+        "strategies": [{"name": s.name, "label": s.label, **({"short": s.short} if s.short
+                                                              else {})}
+                       for s in config.strategies if not strategies or s.name in strategies],
         "results": [str(p.relative_to(out_dir)) for p in result_dirs],
+        "recordings": _recordings(config, planned),
         "references": [r.as_dict() for r in config.references],
+        "report": config.report.as_dict(),
     }
     tmp = out_dir / (EXPERIMENT_FILE + ".partial")
     tmp.write_text(json.dumps(listing, indent=2) + "\n")
@@ -157,6 +165,17 @@ def _run_locked(
         cached=tuple(cached), result_dirs=result_dirs, rrd_paths=tuple(rrd_paths),
         wall_s=time.perf_counter() - t0,
     )
+
+
+def _recordings(config: ExperimentConfig, planned: Sequence[Job]) -> list[dict[str, Any]]:
+    """Each recording's name, content hash, role and tags (what the report groups by)."""
+    out: dict[str, dict[str, Any]] = {}
+    for j in planned:
+        path = Path(j.recording_path)
+        out.setdefault(j.recording, {"name": j.recording, "sha256": j.recording_sha256,
+                                     "role": config.role(path),
+                                     "tags": list(config.tags.get(path, ()))})
+    return list(out.values())
 
 
 def _raw_streams(jobs: Sequence[Job]) -> dict[str, Any]:
@@ -204,7 +223,8 @@ def _combine_rrds(config: ExperimentConfig, out_dir: Path, planned: Sequence[Job
     rrd_dir.mkdir(exist_ok=True)
     by_rec: dict[str, list[Job]] = {}
     for j in planned:
-        by_rec.setdefault(j.recording, []).append(j)
+        if j.rrd:  # a seeded strategy's first run only
+            by_rec.setdefault(j.recording, []).append(j)
     written = []
     for rec, jobs in sorted(by_rec.items()):
         parts_dir = rrd_dir / "parts"
@@ -216,7 +236,8 @@ def _combine_rrds(config: ExperimentConfig, out_dir: Path, planned: Sequence[Job
         if force or not raw.is_file():
             first = max(jobs, key=lambda j: len(j.pipeline["streams"]))
             _raw_part(first, streams, raw)
-        range_metrics = [m["name"] for m in jobs[0].metrics if m["kind"] in ("range", "scalar")]
+        series = [f"errors/{m['name']}/" + ("rmse_m" if m["kind"] == "range" else str(m["key"]))
+                  for m in jobs[0].metrics if m["kind"] in ("range", "scalar")]
         truth_topics = sorted({str(jobs[0].pipeline["streams"][m["truth"]]["topic"])
                                for m in jobs[0].metrics if m["kind"] == "range"})
         map_outputs = sorted({str(m["pred_key"]) for m in jobs[0].metrics if m["kind"] == "map"})
@@ -231,9 +252,10 @@ def _combine_rrds(config: ExperimentConfig, out_dir: Path, planned: Sequence[Job
                 j.strategy: [_product_path(scan_outputs.get(j.strategy, ""), j)]
                 + [_product_path(k, j) for k in map_outputs] for j in jobs
             },
-            error_series=[f"errors/{m}" for m in range_metrics],
+            error_series=series,
             image_entities=[_product_path(k, j) for j in jobs for k in map_outputs],
             labels={j.strategy: j.label for j in jobs},
+            colors={j.strategy: strategy_rgb(j.order) for j in jobs},
         )
         parts = [raw] + [finals[(j.recording_sha256, j.strategy, j.config_sha256)]
                          / "strategy.rrd" for j in jobs] + [blueprint]

@@ -17,12 +17,20 @@ from fusion.errors import FusionError
 from fusion.grid import load_map_server
 from metrics.errors import MetricsError
 from metrics.maps import resample_to
-from metrics.report.summary import Summary, is_fraction, read_frames, strategy_order
+from metrics.report.summary import (
+    Cell,
+    Summary,
+    display_unit,
+    is_fraction,
+    read_frames,
+    strategy_order,
+)
 from metrics.report.tables import arrow, fmt
 from metrics.results import SavedResult
+from replay.palette import strategy_rgb
 from replay.products import Grid
 
-__all__ = ["fig_bars", "fig_classes", "fig_errors", "fig_maps", "fig_scatter"]
+__all__ = ["fig_bars", "fig_classes", "fig_errors", "fig_maps", "fig_matrix", "fig_scatter"]
 
 
 def fig_classes(tables: Mapping[str, Summary], base: Path) -> list[Path]:
@@ -40,9 +48,7 @@ def fig_classes(tables: Mapping[str, Summary], base: Path) -> list[Path]:
     for ax, col in zip(axes[0], keys, strict=True):
         for k, s in enumerate(strategies):
             cells = [tables[c].cells[(s, col.key)] for c in classes]
-            vals = np.array([c.value for c in cells])
-            err = np.vstack([np.nan_to_num(vals - np.array([c.low for c in cells])),
-                             np.nan_to_num(np.array([c.high for c in cells]) - vals)])
+            vals, err = _errors(cells)
             ax.bar(x + (k - (len(strategies) - 1) / 2) * width, np.nan_to_num(vals), width,
                    yerr=err, capsize=2, color=colors[s], label=first.labels.get(s, s))
         ax.set_xticks(x, classes, fontsize=8)
@@ -52,6 +58,20 @@ def fig_classes(tables: Mapping[str, Summary], base: Path) -> list[Path]:
     fig.suptitle(f"{first.columns[0].title}: per class", fontsize=10)
     fig.tight_layout()
     return _save(fig, base)
+
+
+def _errors(cells: Sequence[Cell]) -> tuple[Any, Any]:
+    """Bar heights and error bars: the interval where it means something, ± std over seeds,
+    none where there are too few units."""
+    vals = np.array([c.value for c in cells])
+    lo = np.array([c.low if c.meaningful else c.value for c in cells])
+    hi = np.array([c.high if c.meaningful else c.value for c in cells])
+    for k, c in enumerate(cells):
+        if c.std is not None and math.isfinite(c.std):
+            lo[k], hi[k] = c.value - c.std, c.value + c.std
+    # a point outside its interval (flagged § in the tables) gets no bar on that side
+    return vals, np.maximum(0.0, np.vstack([np.nan_to_num(vals - lo),
+                                            np.nan_to_num(hi - vals)]))
 
 
 def _save(fig: Any, base: Path) -> list[Path]:
@@ -73,10 +93,8 @@ def _by_order(results: Sequence[SavedResult], recording: str) -> list[SavedResul
 
 
 def _colors(strategies: Sequence[str]) -> dict[str, Any]:
-    import matplotlib as mpl
-
-    cmap = mpl.colormaps["tab10"]
-    return {s: cmap(i % 10) for i, s in enumerate(strategies)}
+    """Each strategy's colour (its place in the experiment), as in the Rerun blueprint."""
+    return {s: tuple(v / 255 for v in strategy_rgb(i)) for i, s in enumerate(strategies)}
 
 
 def fig_bars(summary: Summary, base: Path) -> list[Path]:
@@ -89,10 +107,7 @@ def fig_bars(summary: Summary, base: Path) -> list[Path]:
     colors = _colors(summary.strategies)
     x = np.arange(len(summary.strategies))
     for ax, col in zip(axes.flat, cols, strict=False):
-        vals = np.array([summary.cells[(s, col.key)].value for s in summary.strategies])
-        lo = np.array([summary.cells[(s, col.key)].low for s in summary.strategies])
-        hi = np.array([summary.cells[(s, col.key)].high for s in summary.strategies])
-        err = np.vstack([np.nan_to_num(vals - lo), np.nan_to_num(hi - vals)])
+        vals, err = _errors([summary.cells[(s, col.key)] for s in summary.strategies])
         ax.bar(x, np.nan_to_num(vals), yerr=err, capsize=3,
                color=[colors[s] for s in summary.strategies])
         ax.set_xticks(x, [summary.labels.get(s, s) for s in summary.strategies],
@@ -103,8 +118,8 @@ def fig_bars(summary: Summary, base: Path) -> list[Path]:
     for ax in list(axes.flat)[len(cols):]:
         ax.set_visible(False)
     pct = round(summary.confidence * 100)
-    fig.suptitle(f"Strategies over {summary.scope if summary.scope != 'all' else 'all recordings'}"
-                 f" (bars: {pct} % bootstrap intervals)", fontsize=10)
+    fig.suptitle(f"Strategies over {summary.over}\n(bars: {pct} % bootstrap intervals)",
+                 fontsize=10)
     fig.tight_layout()
     return _save(fig, base)
 
@@ -245,5 +260,50 @@ def fig_maps(results: Sequence[SavedResult], recording: str, base: Path) -> list
         ax.set_visible(False)
     fig.suptitle(f"Occupancy maps — {recording} (black occupied, white free, grey unknown)",
                  fontsize=10)
+    fig.tight_layout()
+    return _save(fig, base)
+
+
+def fig_matrix(summary: Summary, base: Path) -> list[Path]:
+    """Every pair of strategies on the primary statistic: row − column on the same frames,
+    coloured by the difference (blue: the row is better), with the Holm-adjusted p-value."""
+    import matplotlib.pyplot as plt
+
+    col = next((c for c in summary.columns if c.key == summary.primary), None)
+    if col is None or not summary.matrix:
+        return []
+    names = list(summary.strategies)
+    n = len(names)
+    diff = np.full((n, n), np.nan)
+    for i, a in enumerate(names):
+        for j, b in enumerate(names):
+            p = summary.matrix.get((a, b))
+            if p is not None:
+                diff[i, j] = p.difference
+    # blue where the row strategy is better (lower error, or higher score)
+    signed = diff if col.better == "lower" else -diff
+    top = float(np.nanmax(np.abs(signed))) if np.isfinite(signed).any() else 1.0
+    fig, ax = plt.subplots(figsize=(1.1 * n + 2.4, 1.0 * n + 1.6))
+    ax.imshow(signed, cmap="RdBu_r", vmin=-top or -1.0, vmax=top or 1.0)
+    d = 1 if is_fraction(col.unit) else 0 if col.unit == "count" else 3
+    for i, a in enumerate(names):
+        for j, b in enumerate(names):
+            p = summary.matrix.get((a, b))
+            if p is None:
+                continue
+            star = "*" if p.significant else ""
+            dark = abs(float(signed[i, j])) > 0.6 * top
+            ax.text(j, i, f"{p.difference:+.{d}f}{star}\np={p.p_holm:.3f}", ha="center",
+                    va="center", fontsize=7, color="white" if dark else "black")
+    labels = [summary.labels.get(s, s) for s in names]
+    ax.set_xticks(range(n), labels, rotation=30, ha="right", fontsize=8)
+    ax.set_yticks(range(n), labels, fontsize=8)
+    colors = _colors(names)
+    for ticks in (ax.get_xticklabels(), ax.get_yticklabels()):
+        for t, s in zip(ticks, names, strict=True):
+            t.set_color(colors[s])
+    unit = f" ({display_unit(col.unit)})" if display_unit(col.unit) else ""
+    ax.set_title(f"{col.title}: {col.label}{unit}, row − column\n(paired on the same frames; "
+                 "p Holm-adjusted over all pairs; * p < 0.05)", fontsize=9)
     fig.tight_layout()
     return _save(fig, base)
