@@ -62,7 +62,7 @@ class SortParams:
 
 
 def _centres(xyxy: F64) -> F64:
-    return np.stack([(xyxy[:, 0] + xyxy[:, 2]) / 2, (xyxy[:, 1] + xyxy[:, 3]) / 2], axis=1)
+    return (xyxy[:, :2] + xyxy[:, 2:]) / 2
 
 
 class _SortFamily:
@@ -79,28 +79,27 @@ class _SortFamily:
         t = self.table
         if len(t) == 0:
             return np.zeros((0, 4))
-        t["x"], t["P"] = self.model.predict(t["x"], t["P"])
-        t["streak"] = np.where(t["since_update"] > 0, 0, t["streak"])
-        t["since_update"] = t["since_update"] + 1
+        self.model.predict_in_place(t["x"], t["P"])
+        since = t["since_update"]
+        t["streak"][since > 0] = 0
+        since += 1
         pred = self.model.to_xyxy(t["x"])
-        bad = np.asarray(~np.isfinite(pred).all(axis=1), dtype=bool)
-        if bad.any():  # SORT drops tracks whose predicted box is invalid (negative area)
-            t.keep(~bad)
-            pred = pred[~bad]
+        if not np.isfinite(pred).all():  # SORT drops tracks whose predicted box is invalid
+            good = np.asarray(np.isfinite(pred).all(axis=1))  # (negative area)
+            t.keep(good)
+            pred = pred[good]
         return pred
 
     def _update(self, rows: I64, dets: Detections, cols: I64, z: F64) -> None:
         t = self.table
         if rows.size == 0:
             return
-        x, P = self.model.update(t["x"][rows], t["P"][rows], z)
-        t["x"][rows] = x
-        t["P"][rows] = P
+        t["x"][rows], t["P"][rows] = self.model.update(t["x"][rows], t["P"][rows], z)
         t["since_update"][rows] = 0
         t["hits"][rows] += 1
         t["streak"][rows] += 1
         t["scores"][rows] = dets.scores[cols]
-        t.set_labels(rows, [dets.labels[c] for c in cols.tolist()])
+        t.set_labels(rows, dets, cols)
 
     def _birth(self, dets: Detections, extra: dict[str, np.ndarray]) -> I64:
         x, P = self.model.initiate(self.model.to_z(dets.boxes, eps=self._eps))
@@ -110,27 +109,20 @@ class _SortFamily:
     _eps = 0.0
 
     def _finish(self, min_hits: int, max_age: int, boxes: F64) -> Report:
+        """Deaths, then the report (a reported track was updated now, so it is alive)."""
         t = self.table
-        self.table.push_trail(_centres(boxes))
-        streak_ok = (t["streak"] >= min_hits) | (self.frame <= min_hits)
-        reported = (t["since_update"] < 1) & streak_ok
-        t["state"] = np.where(t["hits"] >= min_hits, CONFIRMED, TENTATIVE).astype(np.int8)
-        rows = np.flatnonzero(reported).astype(np.int64)
-        report = Report(rows=rows, boxes=boxes[rows], states=t["state"][rows].copy())
         alive = t["since_update"] <= max_age
         if not alive.all():
-            keep = np.flatnonzero(alive)
-            remap = np.full(len(t), -1, np.int64)
-            remap[keep] = np.arange(keep.size)
             t.keep(alive)
-            report = Report(rows=remap[rows], boxes=report.boxes, states=report.states)
-            report = _drop_dead(report)
-        return report
-
-
-def _drop_dead(report: Report) -> Report:
-    ok = report.rows >= 0
-    return Report(rows=report.rows[ok], boxes=report.boxes[ok], states=report.states[ok])
+            boxes = boxes[alive]
+        t.push_trail(_centres(boxes))
+        reported = t["since_update"] < 1
+        if self.frame > min_hits:
+            reported &= t["streak"] >= min_hits
+        state = t["state"]
+        state[:] = np.where(t["hits"] >= min_hits, CONFIRMED, TENTATIVE)
+        rows = np.flatnonzero(reported)
+        return Report(rows=rows, boxes=boxes[rows], states=state[rows])
 
 
 class SortTracker(_SortFamily):
@@ -148,7 +140,8 @@ class SortTracker(_SortFamily):
         m = match_hungarian(iou_matrix(dets.boxes, pred), p.iou_threshold)
         d, r = m.pairs[:, 0], m.pairs[:, 1]
         self._update(r, dets, d, self.model.to_z(dets.boxes[d]))
-        self._birth(dets.select(m.rows), {})
+        if m.rows.size:
+            self._birth(dets.select(m.rows), {})
         return self._finish(p.min_hits, p.max_age, self.model.to_xyxy(self.table["x"]))
 
 
@@ -313,7 +306,8 @@ class OcSortTracker(_SortFamily):
                 self._observe(left_trks[mr.pairs[:, 1]], high, left_dets[mr.pairs[:, 0]])
                 left_dets, left_trks = left_dets[mr.rows], left_trks[mr.cols]
         self._miss(left_trks)
-        self._birth(high.select(left_dets), self._new_columns(left_dets.size))
+        if left_dets.size:
+            self._birth(high.select(left_dets), self._new_columns(left_dets.size))
         boxes = self.model.to_xyxy(t["x"])
         has_obs = t["last_obs"][:, 4] >= 0
         boxes = np.where(has_obs[:, np.newaxis], t["last_obs"][:, :4], boxes)
