@@ -45,6 +45,10 @@ BUILTIN: Mapping[str, str] = {
     "deepsort": "fusion.trackers.modules:DeepSortModule",
     "ukf_deepsort": "fusion.trackers.modules:UkfDeepSortModule",
     "ab3dmot": "fusion.trackers.modules:Ab3dmotModule",
+    "board_camera": "fusion.calibration.modules:BoardCameraModule",
+    "board_stereo": "fusion.calibration.modules:BoardStereoModule",
+    "board_cloud": "fusion.calibration.modules:BoardCloudModule",
+    "board_radar": "fusion.calibration.modules:BoardRadarModule",
 }
 
 
