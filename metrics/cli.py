@@ -512,7 +512,8 @@ def calibration(recording: str, calibrations: tuple[str, ...], truth_topic: str,
         score_calibration,
         truth_from_recording,
     )
-    from metrics.report.tables import latex_table, markdown_table
+    from metrics.report.latex import latex_table
+    from metrics.report.tables import markdown_table
 
     truth = truth_from_recording(recording, topic=truth_topic)
     scores = [score_calibration(read_calibration(c), truth, source=c) for c in calibrations]
