@@ -172,10 +172,12 @@ def _outline_px(intr: Intrinsics, rotation: F64, translation: F64) -> F64:
 
 
 class BoardCameraModule(_PerMessage):
-    """Inputs ``image``, ``camera_info``; output ``board``."""
+    """Inputs ``image``, ``camera_info`` (optional where ``intrinsics_file`` is given); output
+    ``board``."""
 
     name: ClassVar[str] = "board_camera"
     inputs: ClassVar[tuple[str, ...]] = ("image", "camera_info")
+    optional_inputs: ClassVar[tuple[str, ...]] = ("camera_info",)
     outputs: ClassVar[tuple[str, ...]] = ("board",)
     Params = BoardCameraParams
 
