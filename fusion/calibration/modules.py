@@ -176,6 +176,7 @@ class BoardCameraModule(_PerMessage):
 
     name: ClassVar[str] = "board_camera"
     inputs: ClassVar[tuple[str, ...]] = ("image", "camera_info")
+    optional_inputs: ClassVar[tuple[str, ...]] = ("camera_info",)  # or ``intrinsics_file``
     outputs: ClassVar[tuple[str, ...]] = ("board",)
     Params = BoardCameraParams
 
@@ -407,6 +408,7 @@ class BoardRadarModule(_PerMessage):
 
     name: ClassVar[str] = "board_radar"
     inputs: ClassVar[tuple[str, ...]] = ("targets", "board")
+    optional_inputs: ClassVar[tuple[str, ...]] = ("board",)  # or ``roi_m``
     outputs: ClassVar[tuple[str, ...]] = ("board",)
     Params = BoardRadarParams
 
