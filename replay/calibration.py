@@ -3,7 +3,8 @@
 runner puts into its TF buffer over the recording's own transforms for those frames.
 
 The document holds ``reference_frame`` and, per sensor, ``frame_id``, ``translation_m`` and
-``rotation_xyzw``: the sensor's pose in the reference frame (``p_ref = R p_sensor + t``).
+``rotation_xyzw``: the sensor's pose in the reference frame (``p_ref = R p_sensor + t``); with
+``base_frame``, ``sensors_in_base`` gives the reference's pose in that frame as well.
 """
 
 from __future__ import annotations
@@ -48,6 +49,20 @@ def load_calibration(folder: str | Path) -> tuple[StaticTransform, ...]:
     if not isinstance(parent, str) or not parent:
         raise ConfigError(source, "reference_frame", "must be a frame id")
     out = []
+    base = doc.get("base_frame")
+    if base is not None:  # the reference's pose in a base frame: base → reference first
+        if not isinstance(base, str) or not base:
+            raise ConfigError(source, "base_frame", "must be a frame id")
+        poses = doc.get("sensors_in_base")
+        ref = doc.get("reference")
+        entry = poses.get(ref) if isinstance(poses, dict) and isinstance(ref, str) else None
+        if not isinstance(entry, dict):
+            raise ConfigError(source, "sensors_in_base", "must hold the reference's pose")
+        key = f"sensors_in_base.{ref}"
+        t = _numbers(source, f"{key}.translation_m", entry.get("translation_m"), 3)
+        q = _numbers(source, f"{key}.rotation_xyzw", entry.get("rotation_xyzw"), 4)
+        out.append(StaticTransform(parent=base, child=parent, translation_m=(t[0], t[1], t[2]),
+                                   rotation_xyzw=(q[0], q[1], q[2], q[3])))
     for name, entry in doc["sensors"].items():
         key = f"sensors.{name}"
         if not isinstance(entry, dict):

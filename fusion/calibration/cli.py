@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -26,6 +27,22 @@ def _sigmas(values: tuple[str, ...]) -> dict[str, float]:
             raise click.BadParameter(f"{v!r}: expected NAME=STD with STD > 0", param_hint="--sigma")
         out[name] = sigma
     return out
+
+
+def _base_pose(text: str) -> tuple[Any, Any]:
+    import numpy as np
+
+    from fusion.calibration.geometry import matrix_of_quat
+
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    q = np.asarray(v[3:], dtype=np.float64)
+    if len(v) != 7 or not np.isfinite(v).all() or not np.linalg.norm(q) > 1e-9:
+        raise click.BadParameter(f"{text!r}: expected X,Y,Z,QX,QY,QZ,QW (7 numbers, a "
+                                 "non-zero quaternion)", param_hint="--base-pose")
+    return matrix_of_quat(q / np.linalg.norm(q)), np.asarray(v[:3], dtype=np.float64)
 
 
 @calibrate.command(name="detect")
@@ -108,13 +125,21 @@ def detect(*, recording: Path, config: Path, out: Path, rrd: Path | None,
 @click.option("--max-evaluations", type=click.IntRange(min=1), default=400, show_default=True,
               help="Per least-squares solve; a solve that needs more is reported as not "
                    "converged and nothing is written.")
+@click.option("--base-frame", default=None,
+              help="Also give every pose in this frame (base_link): the reference's pose in "
+                   "it from --base-pose or --base-from.")
+@click.option("--base-pose", default=None, metavar="X,Y,Z,QX,QY,QZ,QW",
+              help="The reference's pose in --base-frame (m; quaternion x, y, z, w).")
+@click.option("--base-from", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="A recording whose tf_static holds the reference's pose in --base-frame.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               required=True, help="Folder for calibration.json, .yaml, .urdf, tf_static.mcap.")
 def solve(*, detections: Path | None, lidar: tuple[Path, ...], camera: tuple[Path, ...],
           depth: tuple[Path, ...], radar: tuple[Path, ...], ignore_file: Path | None,
           method: str, reference: str, sigma: tuple[str, ...], loss: str,
           ransac_threshold_m: float | None, radar_fov_deg: float, keep_bad_boards: bool,
-          no_pixels: bool, max_evaluations: int, out_dir: Path) -> None:
+          no_pixels: bool, max_evaluations: int, base_frame: str | None,
+          base_pose: str | None, base_from: Path | None, out_dir: Path) -> None:
     """Solve every sensor's pose in the reference from board detections (a table written by
     'calibrate detect', or CSV files given by kind) and write the calibration folder."""
     from fusion.calibration.detections import (
@@ -125,12 +150,20 @@ def solve(*, detections: Path | None, lidar: tuple[Path, ...], camera: tuple[Pat
         sensors_from_files,
     )
     from fusion.calibration.output import write_calibration
-    from fusion.calibration.result import calibration_of
+    from fusion.calibration.result import (
+        calibration_of,
+        reference_in_base_from_recording,
+        with_base,
+    )
     from fusion.calibration.robust import ransac_locations
     from fusion.calibration.solver import SolveOptions, solve_extrinsics
 
     if detections is None and not (lidar or camera or depth or radar):
         raise click.UsageError("give a detections table or --lidar/--camera/--radar files")
+    if (base_frame is None) != (base_pose is None and base_from is None) or \
+            (base_pose is not None and base_from is not None):
+        raise click.UsageError("--base-frame needs one of --base-pose and --base-from")
+    base = _base_pose(base_pose) if base_pose is not None else None
     sensors = list(read_detections(detections).sensors) if detections is not None else []
     sensors += sensors_from_files(lidar=lidar, camera=camera, radar=radar, depth=depth)
     dets = DetectionSet(sensors=tuple(sensors))
@@ -147,6 +180,11 @@ def solve(*, detections: Path | None, lidar: tuple[Path, ...], camera: tuple[Pat
         locations = ransac_locations(dets, options, threshold_m=ransac_threshold_m)
     sol = solve_extrinsics(dets, options, locations)
     calib = calibration_of(sol, dets)
+    if base_frame is not None:
+        if base is None and base_from is not None:
+            base = reference_in_base_from_recording(base_from, base_frame, calib.reference_frame)
+        if base is not None:
+            calib = with_base(calib, base_frame, *base)
     paths = write_calibration(calib, out_dir)
     click.echo(f"{method}: {len(calib.locations)} board locations, {len(dets.sensors)} sensors, "
                f"reference {reference}, {sol.wall_s:.2f} s")

@@ -174,6 +174,13 @@ def _refine(gray: U8, centre: F64, radius: float) -> tuple[F64, float, F64]:
     grad = np.diff(prof.astype(np.float64), axis=1)
     k = np.argmax(grad, axis=1)
     ok = (k > 0) & (k < grad.shape[1] - 1) & (grad[np.arange(n_rays), k] > 4.0)
+    # a ray that leaves the image before its edge reads replicated border pixels: a hole cut
+    # by the image border keeps only the rim inside the image (else its centre moves inwards)
+    h, w = gray.shape[:2]
+    inside = (pts[..., 0] >= 1) & (pts[..., 0] <= w - 2) & (pts[..., 1] >= 1) & \
+        (pts[..., 1] <= h - 2)
+    first_out = np.where(inside.all(axis=1), len(radii), np.argmin(inside, axis=1))
+    ok &= first_out > k + 1
     if ok.sum() < 12:
         return centre, radius, np.zeros((0, 2))
     rows = np.flatnonzero(ok)

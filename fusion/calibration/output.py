@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fusion.calibration.errors import CalibrationError
+from fusion.calibration.geometry import quat_of_matrix
 from fusion.calibration.result import Calibration, SensorPose
 
 __all__ = ["rpy_of_matrix", "urdf_text", "write_calibration", "yaml_text"]
@@ -69,6 +70,13 @@ def yaml_text(calib: Calibration) -> str:
             f"    translation_std_m: [{', '.join(f'{v:.6g}' for v in p.translation_std_m)}]",
             f"    rotation_std_deg: [{', '.join(f'{v:.6g}' for v in p.rotation_std_deg)}]",
         ]
+    if calib.reference_in_base is not None:
+        rb, tb = calib.reference_in_base
+        lines += [f"base_frame: {calib.base_frame}", "reference_in_base:",
+                  f"  parent: {calib.base_frame}", f"  child: {calib.reference_frame}",
+                  f"  translation_m: [{', '.join(f'{v:.9f}' for v in tb)}]",
+                  f"  rotation_xyzw: [{', '.join(f'{v:.12f}' for v in quat_of_matrix(rb))}]",
+                  f"  rpy_rad: [{', '.join(f'{v:.12f}' for v in rpy_of_matrix(rb))}]"]
     lines.append("rmse_m:")
     lines += [f"  {k}: {v:.9f}" for k, v in calib.rmse_m.items()]
     return "\n".join(lines) + "\n"
@@ -77,17 +85,28 @@ def yaml_text(calib: Calibration) -> str:
 def urdf_text(calib: Calibration) -> str:
     """Fixed joints from the reference's link to each sensor's link, to paste into a URDF."""
     out = [f"<!-- {calib.method} calibration, reference {calib.reference} -->"]
-    for p in _children(calib):
-        xyz = " ".join(f"{v:.9f}" for v in p.translation_m)
-        rpy = " ".join(f"{v:.12f}" for v in rpy_of_matrix(p.rotation))
+    for parent, child, r, t in _edges(calib):
+        xyz = " ".join(f"{v:.9f}" for v in t)
+        rpy = " ".join(f"{v:.12f}" for v in rpy_of_matrix(r))
         out += [
-            f'<joint name="{calib.reference_frame}_to_{p.frame_id}" type="fixed">',
-            f'  <parent link="{calib.reference_frame}"/>',
-            f'  <child link="{p.frame_id}"/>',
+            f'<joint name="{parent}_to_{child}" type="fixed">',
+            f'  <parent link="{parent}"/>',
+            f'  <child link="{child}"/>',
             f'  <origin xyz="{xyz}" rpy="{rpy}"/>',
             "</joint>",
         ]
     return "\n".join(out) + "\n"
+
+
+def _edges(calib: Calibration) -> list[tuple[str, str, F64, F64]]:
+    """(parent, child, R, t) of every transform written: base → reference (with a base
+    frame), reference → each other sensor."""
+    out = []
+    if calib.reference_in_base is not None:
+        out.append((calib.base_frame, calib.reference_frame, *calib.reference_in_base))
+    out += [(calib.reference_frame, p.frame_id, p.rotation, p.translation_m)
+            for p in _children(calib)]
+    return out
 
 
 def _write_tf_static(calib: Calibration, path: Path, stamp_ns: int) -> None:
@@ -100,15 +119,14 @@ def _write_tf_static(calib: Calibration, path: Path, stamp_ns: int) -> None:
         stamp = t["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000,
                                                  nanosec=stamp_ns % 1_000_000_000)
         transforms = []
-        for p in _children(calib):
-            q = p.rotation_xyzw
+        for parent, child, r, tr in _edges(calib):
+            q = [float(v) for v in quat_of_matrix(r)]
             transforms.append(t["geometry_msgs/msg/TransformStamped"](
-                header=t["std_msgs/msg/Header"](stamp=stamp, frame_id=calib.reference_frame),
-                child_frame_id=p.frame_id,
+                header=t["std_msgs/msg/Header"](stamp=stamp, frame_id=parent),
+                child_frame_id=child,
                 transform=t["geometry_msgs/msg/Transform"](
                     translation=t["geometry_msgs/msg/Vector3"](
-                        x=float(p.translation_m[0]), y=float(p.translation_m[1]),
-                        z=float(p.translation_m[2])),
+                        x=float(tr[0]), y=float(tr[1]), z=float(tr[2])),
                     rotation=t["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
                 )))
         writer.write("/tf_static", stamp_ns, t["tf2_msgs/msg/TFMessage"](transforms=transforms))
@@ -127,6 +145,9 @@ def write_calibration(calib: Calibration, out_dir: str | os.PathLike[str], *,
     frames = [p.frame_id for p in calib.sensors.values()]
     if len(set(frames)) != len(frames):
         raise CalibrationError(f"{folder}: two sensors share a frame id ({', '.join(frames)})")
+    if calib.reference_in_base is not None and calib.base_frame in frames:
+        raise CalibrationError(f"{folder}: the base frame {calib.base_frame!r} is a sensor's "
+                               "frame")
     paths = {
         "yaml": folder / "calibration.yaml",
         "urdf": folder / "calibration.urdf",

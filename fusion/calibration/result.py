@@ -8,14 +8,16 @@ the mapped centres, the cameras' reprojection errors; and the errors against a k
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from fusion.calibration.detections import DetectionSet, SensorDetections
+from fusion.calibration.errors import CalibrationError
 from fusion.calibration.geometry import (
     kabsch,
     matrices_of_rotvecs,
@@ -26,7 +28,8 @@ from fusion.calibration.geometry import (
 from fusion.calibration.model import apply, board_points, observe, predict_pair
 from fusion.calibration.solver import Solution, _pairs
 
-__all__ = ["Calibration", "PoseError", "SensorPose", "calibration_of", "pose_errors"]
+__all__ = ["Calibration", "PoseError", "SensorPose", "calibration_of", "pose_errors",
+           "reference_in_base_from_recording", "with_base"]
 
 F64 = npt.NDArray[np.float64]
 
@@ -70,10 +73,22 @@ class Calibration:
     cost: float = math.nan
     nfev: int = 0
     wall_s: float = 0.0
+    base_frame: str = ""
+    """A frame above the reference (``base_link``): where :attr:`reference_in_base` puts it."""
+    reference_in_base: tuple[F64, F64] | None = None
+    """The reference's pose ``(R, t)`` in :attr:`base_frame` (``p_base = R p_ref + t``)."""
 
     @property
     def reference_frame(self) -> str:
         return self.sensors[self.reference].frame_id
+
+    def in_base(self, name: str) -> tuple[F64, F64]:
+        """Sensor ``name``'s pose ``(R, t)`` in :attr:`base_frame` (needs one)."""
+        if self.reference_in_base is None:
+            raise ValueError("this calibration has no base frame")
+        rb, tb = self.reference_in_base
+        p = self.sensors[name]
+        return rb @ p.rotation, rb @ p.translation_m + tb
 
     def as_dict(self) -> dict[str, Any]:
         """The ``calibration.json`` document."""
@@ -94,6 +109,7 @@ class Calibration:
                 }
                 for name, p in self.sensors.items()
             },
+            **self._base_dict(),
             "rmse_m": {k: round(v, 9) for k, v in self.rmse_m.items()},
             "reprojection_px": {k: round(v, 6) for k, v in self.reprojection_px.items()},
             "locations_used": list(self.locations),
@@ -103,6 +119,17 @@ class Calibration:
             "evaluations": self.nfev,
             "wall_s": round(self.wall_s, 4),
         }
+
+    def _base_dict(self) -> dict[str, Any]:
+        if self.reference_in_base is None:
+            return {}
+        poses = {}
+        for name in self.sensors:
+            r, t = self.in_base(name)
+            x, y, z, w = quat_of_matrix(r)
+            poses[name] = {"translation_m": [round(float(v), 9) for v in t],
+                           "rotation_xyzw": [round(float(v), 12) for v in (x, y, z, w)]}
+        return {"base_frame": self.base_frame, "sensors_in_base": poses}
 
 
 def _pose_std(r: F64, t: F64, cov: F64) -> tuple[F64, F64]:
@@ -219,3 +246,40 @@ def pose_errors(calib: Calibration, truth: Mapping[str, tuple[F64, F64]]) -> dic
                                                                          - t_true)))
     return out
 
+
+
+def with_base(calib: Calibration, base_frame: str, rotation: F64, translation_m: F64) \
+        -> Calibration:
+    """``calib`` with the reference's pose ``(R, t)`` in ``base_frame`` (``p_base = R p_ref +
+    t``): every sensor's pose in the base is then written beside its pose in the reference."""
+    return replace(calib, base_frame=base_frame,
+                   reference_in_base=(np.asarray(rotation, dtype=np.float64),
+                                      np.asarray(translation_m, dtype=np.float64)))
+
+
+def reference_in_base_from_recording(path: str | os.PathLike[str], base_frame: str,
+                                     reference_frame: str) -> tuple[F64, F64]:
+    """The pose of ``reference_frame`` in ``base_frame`` from a recording's static transforms
+    (its ``tf_static`` topics: the rig's nominal mounts)."""
+    from fusion.calibration.geometry import matrix_of_quat
+    from replay.errors import RecordingError, TransformError
+    from replay.sources import open_recording
+    from replay.tf import TransformBuffer
+
+    buffer = TransformBuffer()
+    try:
+        with open_recording(path) as rec:
+            topics = [t.name for t in rec.topics if t.name.rstrip("/").endswith("tf_static")
+                      and not t.name.startswith("/ground_truth")]
+            if not topics:
+                raise CalibrationError(f"{path}: no tf_static topic to read the base frame "
+                                       f"{base_frame!r} from")
+            for msg in rec.messages(topics=topics):
+                buffer.feed(msg, static=True)
+    except RecordingError as err:
+        raise CalibrationError(str(err)) from err
+    try:
+        tf = buffer.lookup(base_frame, reference_frame, 0)
+    except TransformError as err:
+        raise CalibrationError(f"{path}: {err}") from err
+    return matrix_of_quat(np.asarray(tf.rotation_xyzw)), np.asarray(tf.translation_m)

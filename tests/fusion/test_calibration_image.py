@@ -72,6 +72,31 @@ def test_rendered_centres_to_a_fraction_of_a_pixel() -> None:
     assert float(fit.max()) < 0.12
 
 
+def test_a_hole_cut_by_the_image_border_keeps_its_inner_rim() -> None:
+    from fusion.calibration.detections import Intrinsics
+
+    # seed 0, location 20 of the sweep in camera3: the top-left hole's centre 15 px from the
+    # left border, its rim (20 px radius) past it. The rays that leave the image read
+    # replicated border pixels; with them the outline fit was 0.52-0.59 px RMS and the centres
+    # 10-19 mm off in 3D (measured over 3 noise draws); without them 0.15 px and 2-3 mm.
+    world = rig_world(seed=0, locations=30)
+    cam = world.camera
+    intr = Intrinsics(width=cam.width, height=cam.height, k=cam.k, dist=np.array(cam.dist))
+    true_m = world.in_sensor("camera3", world.board_centres(20))
+    true_px = cam.project(true_m)
+    assert true_px[0, 0] < 16 and not world.camera_sees("camera3", 20)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        det = detect_circles(render_image(world, "camera3", world.boards[20], rng))
+        assert det.centres_px is not None, det.reason
+        assert 40 <= len(det.edges_px[0]) < 60 and [len(e) for e in det.edges_px[1:]] == [64] * 3
+        pnp = board_pose_pnp(det.centres_px, intr, edges_px=det.edges_px)
+        assert pnp.centres_px is not None
+        assert pnp.reprojection_px < 0.25
+        assert float(np.linalg.norm(pnp.centres_px - true_px, axis=1).max()) < 0.1
+        assert float(np.linalg.norm(pnp.centres_in_camera - true_m, axis=1).max()) < 0.005
+
+
 def test_no_board_is_a_reason_not_a_crash() -> None:
     det = detect_circles(np.full((240, 320), 128, dtype=np.uint8))
     assert det.centres_px is None and "round dark blobs" in det.reason

@@ -21,7 +21,7 @@ import pytest
 
 from fusion.calibration.detections import DetectionSet, reject_bad_boards, sensors_from_files
 from fusion.calibration.geometry import matrix_of_quat, rotation_angle_deg
-from fusion.calibration.result import Calibration, calibration_of
+from fusion.calibration.result import Calibration, SensorPose, calibration_of
 from fusion.calibration.solver import SolveOptions, solve_extrinsics
 
 pytestmark = pytest.mark.shared
@@ -154,3 +154,135 @@ def test_pse_with_estimated_covariances(dets: DetectionSet) -> None:
     mm, _deg = _diff(calib, "camera1", DEFAULT["pse"]["camera1"])
     assert 3.0 < mm < 15.0
     assert calib.rmse_m["camera1-lidar1"] < 0.0160
+
+
+# The tool (same scratch run, tolerance 1e-12) on radar_3D.csv in place of radar.csv — a 3D
+# radar's reflector positions (they sit ~1 cm from the camera's frame: the example's 3D radar
+# was made from the stereo camera's boards): MCPE (mode 2) and PSE known (mode 1).
+RADAR_3D: dict[str, Pose] = {
+    "mcpe": ([-0.143232, 0.985878, -0.346251], [-0.6448489, -0.0042492, 0.0006939, 0.764298]),
+    "pse-known": ([-0.143933, 0.985269, -0.351745],
+                  [-0.6444178, -0.0041985, 0.0006246, 0.7646618]),
+}
+RMSE_RADAR_3D = {"mcpe": (0.01525, 0.01276, 0.00271), "pse-known": (0.01525, 0.01283, 0.00132)}
+
+
+def _cli(folder: Path, out: Path, *args: str, radar: str = "radar.csv",
+         lidar: str = "lidar.csv") -> int:
+    from replay.cli import main
+
+    return main(["calibrate", "solve", "--lidar", str(folder / lidar), "--camera",
+                 str(folder / "camera.csv"), "--radar", str(folder / radar), *args,
+                 "--out", str(out)])
+
+
+def _read(out: Path) -> Calibration:
+    import json
+
+    doc = json.loads((out / "calibration.json").read_text())
+    sensors = {}
+    for name, s in doc["sensors"].items():
+        sensors[name] = SensorPose(
+            name=name, kind=s["kind"], frame_id=s["frame_id"],
+            rotation=matrix_of_quat(s["rotation_xyzw"]), translation_m=np.array(
+                s["translation_m"]), rotation_std_deg=np.array(s["rotation_std_deg"]),
+            translation_std_m=np.array(s["translation_std_m"]), locations=s["locations"])
+    return Calibration(method=doc["method"], reference=doc["reference"], sensors=sensors,
+                       rmse_m=doc["rmse_m"], locations=tuple(doc["locations_used"]),
+                       rejected_locations=tuple(doc["locations_rejected"]))
+
+
+UNIT_ARGS = ("--sigma", "lidar1=1", "--sigma", "camera1=1", "--sigma", "radar1=1")
+
+
+@pytest.mark.parametrize("method", ["mcpe", "pse-known"])
+def test_the_command_on_the_real_files(shared_dir: Path, tmp_path: Path, method: str) -> None:
+    folder = shared_dir / "calibration" / "tudelft_example"
+    assert _cli(folder, tmp_path / "c", "--method", method, *UNIT_ARGS) == 0
+    calib = _read(tmp_path / "c")
+    assert calib.reference == "lidar1" and calib.method == method
+    for name, pose in TIGHT[method].items():
+        mm, deg = _diff(calib, name, pose)
+        assert mm < ONE_MM and deg < TOL_DEG, (name, mm, deg)
+    assert _rmse(calib) == pytest.approx(RMSE_TIGHT[method], abs=1e-5)
+
+
+@pytest.mark.parametrize("method", ["mcpe", "pse-known"])
+def test_a_3d_radar_matches_the_reference(shared_dir: Path, tmp_path: Path, method: str) -> None:
+    folder = shared_dir / "calibration" / "tudelft_example"
+    assert _cli(folder, tmp_path / "c", "--method", method, *UNIT_ARGS,
+                radar="radar_3D.csv") == 0
+    calib = _read(tmp_path / "c")
+    mm, deg = _diff(calib, "radar1", RADAR_3D[method])
+    assert mm < ONE_MM and deg < TOL_DEG, (mm, deg)
+    assert _rmse(calib) == pytest.approx(RMSE_RADAR_3D[method], abs=1e-5)
+
+
+def test_outlier_locations_are_found_by_ransac(shared_dir: Path, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    # lidar_with_error.csv spoils locations 0 and 28 (columns 0-3 and 112-115, the tool's
+    # ignored_measurements.yaml), radar_with_error.csv locations 5 and 6. The tool's MCPE on
+    # the spoilt LiDAR file reports success with camera1 0.61 m from its clean pose and a
+    # camera1-lidar1 RMSE of 0.999 m; ours does not converge there and writes nothing.
+    folder = shared_dir / "calibration" / "tudelft_example"
+    assert _cli(folder, tmp_path / "bad", "--method", "mcpe", lidar="lidar_with_error.csv") == 2
+    assert "did not converge" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())
+    for lidar, radar, rejected in (("lidar_with_error.csv", "radar.csv", (0, 28)),
+                                   ("lidar.csv", "radar_with_error.csv", (5, 6))):
+        out = tmp_path / radar
+        assert _cli(folder, out, "--method", "mcpe", "--ransac-threshold-m", "0.1",
+                    lidar=lidar, radar=radar) == 0
+        calib = _read(out)
+        assert calib.rejected_locations == rejected
+        mm, deg = _diff(calib, "camera1", TIGHT["mcpe"]["camera1"])
+        assert mm < 4.0 and deg < 0.05, (mm, deg)
+        assert calib.rmse_m["camera1-lidar1"] < 0.016
+
+
+def test_poses_in_a_base_frame(shared_dir: Path, tmp_path: Path) -> None:
+    import json
+
+    from replay.calibration import load_calibration
+
+    folder = shared_dir / "calibration" / "tudelft_example"
+    # lidar1 0.5 m ahead of base_link and 1.2 m up, turned 90° about z: q = (0, 0, s, s)
+    s = float(np.sqrt(0.5))
+    assert _cli(folder, tmp_path / "c", "--method", "mcpe", "--base-frame", "base_link",
+                "--base-pose", f"0.5,0,1.2,0,0,{s},{s}") == 0
+    doc = json.loads((tmp_path / "c" / "calibration.json").read_text())
+    assert doc["base_frame"] == "base_link"
+    cam, cam_base = doc["sensors"]["camera1"], doc["sensors_in_base"]["camera1"]
+    x, y, z = cam["translation_m"]
+    assert cam_base["translation_m"] == pytest.approx([0.5 - y, x, 1.2 + z], abs=1e-9)
+    r_base = matrix_of_quat(cam_base["rotation_xyzw"])
+    rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    assert r_base == pytest.approx(rz @ matrix_of_quat(cam["rotation_xyzw"]), abs=1e-9)
+    edges = {(t.parent, t.child) for t in load_calibration(tmp_path / "c")}
+    assert edges == {("base_link", "lidar1"), ("lidar1", "camera1"), ("lidar1", "radar1")}
+    urdf = (tmp_path / "c" / "calibration.urdf").read_text()
+    assert '<joint name="base_link_to_lidar1" type="fixed">' in urdf
+    assert "reference_in_base:" in (tmp_path / "c" / "calibration.yaml").read_text()
+    # the tf_static.mcap written is a recording holding base_link → lidar1: --base-from it
+    assert _cli(folder, tmp_path / "d", "--method", "mcpe", "--base-frame", "base_link",
+                "--base-from", str(tmp_path / "c" / "tf_static.mcap")) == 0
+    again = json.loads((tmp_path / "d" / "calibration.json").read_text())["sensors_in_base"]
+    assert again["camera1"]["translation_m"] == pytest.approx(cam_base["translation_m"],
+                                                              abs=1e-9)
+
+
+def test_bad_base_frames(shared_dir: Path, tmp_path: Path,
+                         capsys: pytest.CaptureFixture[str]) -> None:
+    folder = shared_dir / "calibration" / "tudelft_example"
+    assert _cli(folder, tmp_path / "c", "--method", "mcpe", "--base-frame", "base_link") == 2
+    assert "--base-frame needs one of --base-pose and --base-from" in capsys.readouterr().err
+    assert _cli(folder, tmp_path / "c", "--method", "mcpe", "--base-frame", "b",
+                "--base-pose", "1,2,3,0,0,0,0") == 2
+    assert "expected X,Y,Z,QX,QY,QZ,QW" in capsys.readouterr().err
+    assert _cli(folder, tmp_path / "c", "--method", "mcpe", "--base-frame", "base_link",
+                "--base-pose", "0,0,0,0,0,0,1") == 0
+    assert _cli(folder, tmp_path / "d", "--method", "mcpe", "--base-frame", "odom",
+                "--base-from", str(tmp_path / "c" / "tf_static.mcap")) == 2
+    err = capsys.readouterr().err
+    assert "tf_static.mcap: cannot look up 'lidar1' in 'odom'" in err and err.count("\n") == 1
+    assert not (tmp_path / "d").exists()
