@@ -113,6 +113,9 @@ def detect(*, recording: Path, config: Path, out: Path, rrd: Path | None,
                    "radar 0.02.")
 @click.option("--loss", type=click.Choice(["linear", "huber", "soft_l1", "cauchy", "arctan"]),
               default="linear", show_default=True, help="Robust loss of least_squares.")
+@click.option("--loss-scale", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Where the robust loss bends: m for mcpe/fcpe (default 0.01), σ for pse "
+                   "(default 3).")
 @click.option("--ransac-threshold-m", type=float, default=None,
               help="Reject outlier board locations by RANSAC over locations with this "
                    "worst-pair RMS (m).")
@@ -137,8 +140,8 @@ def detect(*, recording: Path, config: Path, out: Path, rrd: Path | None,
 def solve(*, detections: Path | None, lidar: tuple[Path, ...], camera: tuple[Path, ...],
           depth: tuple[Path, ...], radar: tuple[Path, ...], ignore_file: Path | None,
           method: str, reference: str, sigma: tuple[str, ...], loss: str,
-          ransac_threshold_m: float | None, radar_fov_deg: float, keep_bad_boards: bool,
-          no_pixels: bool, max_evaluations: int, base_frame: str | None,
+          loss_scale: float | None, ransac_threshold_m: float | None, radar_fov_deg: float,
+          keep_bad_boards: bool, no_pixels: bool, max_evaluations: int, base_frame: str | None,
           base_pose: str | None, base_from: Path | None, out_dir: Path) -> None:
     """Solve every sensor's pose in the reference from board detections (a table written by
     'calibrate detect', or CSV files given by kind) and write the calibration folder."""
@@ -173,6 +176,7 @@ def solve(*, detections: Path | None, lidar: tuple[Path, ...], camera: tuple[Pat
         dets = reject_bad_boards(dets)
     options = SolveOptions(method=method, reference=reference,  # type: ignore[arg-type]
                            sigmas=_sigmas(sigma), loss=loss,  # type: ignore[arg-type]
+                           loss_scale=loss_scale,
                            use_pixels=not no_pixels, max_nfev=max_evaluations,
                            radar_elevation_fov_deg=radar_fov_deg if radar_fov_deg > 0 else None)
     locations = None

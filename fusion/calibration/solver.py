@@ -60,8 +60,9 @@ class SolveOptions:
     use_pixels: bool = True
     """PSE: cameras with intrinsics and image centres contribute reprojection residuals (px)."""
     loss: Literal["linear", "huber", "soft_l1", "cauchy", "arctan"] = "linear"
-    loss_scale: float = 3.0
-    """Where a robust loss starts to bend, in residual units (m, or σ for PSE)."""
+    loss_scale: float | None = None
+    """Where a robust loss starts to bend, in residual units: m for MCPE and FCPE (default
+    0.01), σ for PSE, whose residuals are weighted (default 3)."""
     radar_elevation_fov_deg: float | None = 9.0
     min_sensors: int = 2
     max_nfev: int = 400
@@ -221,6 +222,12 @@ def _dense(data: Callable[[F64], F64], n: int, cons: Callable[[F64], F64] | None
                     cons=cons)
 
 
+def _loss_scale(options: SolveOptions) -> float:
+    if options.loss_scale is not None:
+        return options.loss_scale
+    return 3.0 if options.method.startswith("pse") else 0.01
+
+
 def _run(problem: _Problem, x0: F64, options: SolveOptions, what: str,
          loose: bool = False) -> tuple[F64, Any]:
     """Least squares; with constraints, the method of multipliers around it (λ kept in the
@@ -236,7 +243,8 @@ def _run(problem: _Problem, x0: F64, options: SolveOptions, what: str,
         try:
             res = least_squares(problem.fun, x, jac=problem.jac, loss=options.loss,
                                 method="lm" if options.loss == "linear" else "trf",
-                                f_scale=options.loss_scale, x_scale="jac", ftol=tol, xtol=tol,
+                                f_scale=_loss_scale(options), x_scale="jac", ftol=tol,
+                                xtol=tol,
                                 gtol=tol, max_nfev=options.max_nfev)
         except (ValueError, np.linalg.LinAlgError) as err:
             raise SolveError(options.method, f"{what}: {err}") from err

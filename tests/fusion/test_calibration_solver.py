@@ -225,3 +225,31 @@ def test_table_round_trip_and_outputs(tmp_path: Path, rig: SimulatedRig,
 def test_reference_must_be_a_sensor(rig: SimulatedRig) -> None:
     with pytest.raises(DetectionError, match="reference sensor 'lidar9' is not among"):
         solve_extrinsics(rig.detections, SolveOptions(method="mcpe", reference="lidar9"))
+
+
+@pytest.mark.parametrize("method", ["mcpe", "fcpe"])
+def test_a_robust_loss_bounds_a_spoilt_location(rig: SimulatedRig, method: str) -> None:
+    from dataclasses import replace
+
+    # camera3's PnP centres at its first location pushed 2 cm along its optical axis (what a
+    # hole cut by the image border did to a real detection before the detector dropped the
+    # rays leaving the image). Measured on camera3: clean 0.043° / 2.2 mm (MCPE), 0.037° /
+    # 2.3 mm (FCPE); spoilt 0.114° / 6.2 mm and 0.101° / 5.6 mm; spoilt with the Cauchy loss
+    # at its default 1 cm, 0.067° / 3.5 mm and 0.055° / 3.0 mm.
+    cam = next(s for s in rig.detections.sensors if s.name == "camera3")
+    loc = int(np.flatnonzero(cam.seen)[0])
+    points = cam.points.copy()
+    points[loc] += [0.0, 0.0, 0.02]
+    spoilt = DetectionSet(sensors=tuple(
+        replace(s, points=points) if s.name == "camera3" else s for s in rig.detections.sensors))
+
+    def camera3(loss: str) -> tuple[float, float]:
+        options = SolveOptions(method=method, loss=loss)  # type: ignore[arg-type]
+        e = pose_errors(calibration_of(solve_extrinsics(spoilt, options), spoilt),
+                        rig.truth)["camera3"]
+        return e.rotation_deg, e.translation_mm
+
+    plain, robust = camera3("linear"), camera3("cauchy")
+    assert plain[0] > 0.09 and plain[1] > 5.0
+    assert robust[0] < 0.7 * plain[0] and robust[1] < 0.7 * plain[1]
+    assert robust[0] < 0.08 and robust[1] < 4.0
