@@ -27,6 +27,7 @@ __all__ = [
     "CircleDetection",
     "PnPResult",
     "board_pose_pnp",
+    "centres_from_depth",
     "detect_circles",
     "intrinsics_from_camera_info",
     "read_intrinsics",
@@ -308,6 +309,52 @@ def _fit_outlines(edges_px: tuple[F64, ...], intrinsics: Intrinsics, r0: F64, t0
         return None
     rms = float(np.sqrt(np.mean(res.fun**2)))
     return matrix_of_rotvec(res.x[:3]), np.asarray(res.x[3:6], dtype=np.float64), rms
+
+
+def centres_from_depth(centres_px: F64, radii_px: F64, depth_m: F64, intrinsics: Intrinsics, *,
+                       board: Board = BOARD, max_rms_m: float = 0.02) -> F64 | str:
+    """``(4, 3)`` hole centres in the camera frame from a depth image registered to the camera
+    (``(H, W)`` z in m, 0 or nan where there is none): the plate's plane fitted to the depth
+    pixels in a ring around each hole (1.3-2 hole radii from its centre: on the plate, clear of
+    the neighbours), the rays through the centres met with it; a reason when it cannot."""
+    import cv2
+
+    h, w = depth_m.shape[:2]
+    vv, uu = np.mgrid[0:h, 0:w]
+    near = np.zeros((h, w), dtype=bool)
+    for (cu, cv), r in zip(centres_px, radii_px, strict=True):
+        x0, x1 = max(int(cu - 2.1 * r), 0), min(int(cu + 2.1 * r) + 2, w)
+        y0, y1 = max(int(cv - 2.1 * r), 0), min(int(cv + 2.1 * r) + 2, h)
+        d2 = (uu[y0:y1, x0:x1] - cu) ** 2 + (vv[y0:y1, x0:x1] - cv) ** 2
+        near[y0:y1, x0:x1] |= (d2 > (1.3 * r) ** 2) & (d2 < (2.0 * r) ** 2)
+    z = np.where(near, np.nan_to_num(depth_m, nan=0.0), 0.0)
+    ok = near & (z > 0)
+    if int(ok.sum()) < 30:
+        return f"{int(ok.sum())} depth pixels on the plate around the holes (need 30)"
+    px = np.column_stack([uu[ok], vv[ok]]).astype(np.float64)
+    k, dist = intrinsics.k.astype(np.float64), intrinsics.dist.astype(np.float64)
+
+    def rays(pixels: F64) -> F64:
+        norm = cv2.undistortPoints(pixels.reshape(-1, 1, 2), k, dist).reshape(-1, 2)
+        return np.column_stack([norm, np.ones(len(norm))])
+
+    pts = rays(px) * z[ok][:, None]
+    keep = np.ones(len(pts), dtype=bool)
+    normal, mean = np.zeros(3), np.zeros(3)
+    for _ in range(3):  # refit without the points off the plane (mixed pixels at the rims)
+        mean = pts[keep].mean(axis=0)
+        normal = np.linalg.svd(pts[keep] - mean, full_matrices=False)[2][2]
+        off = np.abs((pts - mean) @ normal)
+        rms = float(np.sqrt(np.mean(off[keep] ** 2)))
+        keep = off < max(3.0 * rms, 0.002)
+    if rms > max_rms_m or int(keep.sum()) < 30:
+        return f"the depth around the holes is not planar ({rms * 1000:.1f} mm RMS)"
+    ray = rays(np.asarray(centres_px, dtype=np.float64))
+    denom = ray @ normal
+    if np.any(np.abs(denom) < 1e-6):
+        return "the board's plane is seen edge-on in the depth image"
+    out: F64 = ray * ((mean @ normal) / denom)[:, None]
+    return out
 
 
 def triangulate_stereo(left_px: F64, right_px: F64, p_left: F64, p_right: F64) -> F64:

@@ -4,7 +4,8 @@ its cloud's frame):
 
 * ``board_camera`` — inputs ``image`` (Image or CompressedImage) and ``camera_info``: the four
   circles (:func:`~fusion.calibration.image.detect_circles`, sub-pixel), the board pose by PnP
-  from the CameraInfo, hence the 3D centres;
+  from the CameraInfo, hence the 3D centres; with the optional ``depth`` (a depth image
+  registered to the camera), the 3D centres from the plate's plane in it instead;
 * ``board_stereo`` — inputs ``left``, ``right`` (rectified images) and their ``left_info``,
   ``right_info``: the circles in both, triangulated with the CameraInfos' ``P``;
 * ``board_cloud`` — input ``points`` (PointCloud2): a LiDAR's (``kind = "lidar"``, scan lines
@@ -35,6 +36,7 @@ from fusion.calibration.errors import DetectionError
 from fusion.calibration.geometry import BOARD, board_reason
 from fusion.calibration.image import (
     board_pose_pnp,
+    centres_from_depth,
     detect_circles,
     intrinsics_from_camera_info,
     read_intrinsics,
@@ -108,6 +110,26 @@ def _gray(value: Any, where: str) -> U8:
     return np.ascontiguousarray(image, dtype=np.uint8)
 
 
+def _depth_m(value: Any, where: str) -> F64:
+    """``(H, W)`` depth in m of a ``sensor_msgs/Image`` (16UC1 / mono16 in mm, 32FC1 in m);
+    0 where there is none."""
+    msg = getattr(value, "data", value)
+    enc = str(getattr(msg, "encoding", "")).upper()
+    kinds = {"16UC1": ("u2", 0.001), "MONO16": ("u2", 0.001), "32FC1": ("f4", 1.0)}
+    if enc not in kinds:
+        raise FusionError(f"{where}: depth image encoding {enc.lower()!r} (16UC1 in mm or "
+                          "32FC1 in m)")
+    code, scale = kinds[enc]
+    dtype = np.dtype((">" if bool(getattr(msg, "is_bigendian", False)) else "<") + code)
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    raw = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    if step < w * dtype.itemsize or raw.size < h * step:
+        raise FusionError(f"{where}: depth image of {raw.size} bytes for {w}×{h} (step {step})")
+    rows = raw[: h * step].reshape(h, step)[:, : w * dtype.itemsize]
+    out = np.ascontiguousarray(rows).view(dtype).reshape(h, w).astype(np.float64) * scale
+    return np.where(np.isfinite(out), out, 0.0)
+
+
 class _PerMessage:
     """What the detection modules share: each message is detected once (a sensor slower than
     the pipeline's driver hands the same message to several frames)."""
@@ -154,6 +176,8 @@ class BoardCameraParams:
     max_radius_px: float = 120.0
     max_reprojection_px: float = 1.0
     with_image: bool = True
+    tolerance: float = 0.25
+    """With a ``depth`` input: the board test's relative tolerance on the 3D centres."""
 
     def __post_init__(self) -> None:
         if not self.sensor:
@@ -161,6 +185,9 @@ class BoardCameraParams:
         if not 0 < self.min_radius_px < self.max_radius_px:
             raise ModuleConfigError("board_camera", "min_radius_px",
                                     "needs 0 < min_radius_px < max_radius_px")
+        if not 0 < self.tolerance < 1:
+            raise ModuleConfigError("board_camera", "tolerance", f"must be in (0, 1), got "
+                                    f"{self.tolerance!r}")
 
 
 def _outline_px(intr: Intrinsics, rotation: F64, translation: F64) -> F64:
@@ -172,11 +199,11 @@ def _outline_px(intr: Intrinsics, rotation: F64, translation: F64) -> F64:
 
 
 class BoardCameraModule(_PerMessage):
-    """Inputs ``image``, ``camera_info``; output ``board``."""
+    """Inputs ``image``, ``camera_info``, optional ``depth``; output ``board``."""
 
     name: ClassVar[str] = "board_camera"
-    inputs: ClassVar[tuple[str, ...]] = ("image", "camera_info")
-    optional_inputs: ClassVar[tuple[str, ...]] = ("camera_info",)  # or ``intrinsics_file``
+    inputs: ClassVar[tuple[str, ...]] = ("image", "camera_info", "depth")
+    optional_inputs: ClassVar[tuple[str, ...]] = ("camera_info", "depth")
     outputs: ClassVar[tuple[str, ...]] = ("board",)
     Params = BoardCameraParams
 
@@ -224,9 +251,26 @@ class BoardCameraModule(_PerMessage):
                 reason=f"PnP reprojection {pnp.reprojection_px:.2f} px > "
                        f"{p.max_reprojection_px:g} px")}
         centres_px = pnp.centres_px if pnp.centres_px is not None else det.centres_px
+        outline = _outline_px(intr, pnp.rotation, pnp.translation_m)
+        depth = frame.get("depth")
+        if depth is not None and det.radii_px is not None:
+            # 3D centres from the registered depth image; without camera_k the accumulation
+            # averages them (as a stereo camera's) instead of solving PnP on the mean pixels
+            del base["camera_k"], base["camera_d"]
+            depth_m = _depth_m(depth, where)
+            if depth_m.shape != gray.shape[:2]:
+                raise FusionError(f"{where}: the depth image is {depth_m.shape[1]}×"
+                                  f"{depth_m.shape[0]}, the image {gray.shape[1]}×"
+                                  f"{gray.shape[0]} (it must be registered to the camera)")
+            found = centres_from_depth(centres_px, det.radii_px, depth_m, intr)
+            reason = found if isinstance(found, str) else board_reason(found, BOARD,
+                                                                       tolerance=p.tolerance)
+            if reason is not None:
+                return {"board": BoardDetection(**base, centres_px=centres_px, reason=reason)}
+            return {"board": BoardDetection(**base, centres_m=found, centres_px=centres_px,
+                                            outline_px=outline)}
         return {"board": BoardDetection(
-            **base, centres_m=pnp.centres_in_camera, centres_px=centres_px,
-            outline_px=_outline_px(intr, pnp.rotation, pnp.translation_m))}
+            **base, centres_m=pnp.centres_in_camera, centres_px=centres_px, outline_px=outline)}
 
 
 # -- stereo -------------------------------------------------------------------------------------

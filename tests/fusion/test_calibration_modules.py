@@ -9,7 +9,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fusion.calibration.modules import BoardRadarModule, BoardRadarParams, BoardStereoModule
+from fusion.calibration.modules import (
+    BoardCameraModule,
+    BoardCameraParams,
+    BoardRadarModule,
+    BoardRadarParams,
+    BoardStereoModule,
+)
 from fusion.errors import FusionError
 from replay.module import ModuleFrame
 from replay.products import BoardDetection
@@ -62,6 +68,97 @@ def test_stereo_centres_are_triangulated(msgs: RigMessages) -> None:
     # depth there; these are ellipse centres, with their perspective bias)
     assert np.linalg.norm(det.centres_m - true, axis=1).max() < 0.012
     assert module.step(ModuleFrame(index=1, stamp_ns=STAMP, inputs=inputs)) == {}  # seen
+
+
+def _depth_image(msgs: RigMessages, world: RigWorld, name: str, index: int,
+                 rng: np.random.Generator, *, noise_m: float) -> Any:
+    """A 16UC1 depth image (mm) registered to camera ``name``: the plate ray-cast through the
+    camera's own pixel rays, nothing (0) in the holes and off the plate."""
+    from replay.simulate.rig_render import _board_mask, _hit_plane, _pixel_rays
+
+    m = world.truth[name]
+    r_b, t_b = world.boards[index]
+    rays = _pixel_rays(world.camera, 1)
+    s, u, v = _hit_plane(m.translation_m, rays @ m.rotation.T, r_b, t_b)
+    z = np.where((s > 0) & _board_mask(u, v), s, 0.0)  # rays have z = 1: s is the depth
+    z = np.where(z > 0, z + rng.normal(0.0, noise_m, z.shape), 0.0)
+    mm = np.rint(z * 1000).astype("<u2")
+    h, w = mm.shape
+    return msgs.t["sensor_msgs/msg/Image"](
+        header=msgs.header(STAMP, m.frame_id), height=h, width=w, encoding="16UC1",
+        is_bigendian=0, step=2 * w, data=mm.view(np.uint8).reshape(-1))
+
+
+def test_camera_centres_from_a_registered_depth_image(msgs: RigMessages) -> None:
+    from replay.simulate.rig import rig_world
+
+    world = rig_world(seed=0, locations=12)
+    rng = np.random.default_rng(0)
+    errors, pnp_errors = [], []
+    for index in range(12):
+        if not world.camera_sees("camera2", index):
+            continue
+        inputs = {"image": _wrap(msgs.image(STAMP, "c2", render_image(
+                      world, "camera2", world.boards[index], rng)), "/c2", "Image"),
+                  "camera_info": _wrap(msgs.camera_info(STAMP, "c2", world.camera), "/ci",
+                                       "CameraInfo")}
+        true = world.in_sensor("camera2", world.board_centres(index))
+        plain = BoardCameraModule(BoardCameraParams(sensor="camera2")).step(
+            ModuleFrame(index=0, stamp_ns=STAMP, inputs=inputs))["board"]
+        inputs["depth"] = _wrap(_depth_image(msgs, world, "camera2", index, rng,
+                                             noise_m=0.005), "/d", "Image")
+        det = BoardCameraModule(BoardCameraParams(sensor="camera2")).step(
+            ModuleFrame(index=0, stamp_ns=STAMP, inputs=inputs))["board"]
+        assert isinstance(det, BoardDetection) and det.found, det.reason
+        assert isinstance(plain, BoardDetection) and plain.found
+        assert det.camera_k.shape != (3, 3)  # accumulated as 3D centres, not by PnP
+        errors.append(np.linalg.norm(det.centres_m - true, axis=1))
+        pnp_errors.append(np.linalg.norm(plain.centres_m - true, axis=1))
+    err = np.concatenate(errors)
+    assert len(err) >= 16
+    # measured with 5 mm of white depth noise per pixel (and mm rounding) over 7 locations ×
+    # 4 centres: 0.24 mm RMS, 0.37 mm at worst (a plane from thousands of pixels; a real depth
+    # camera's errors are not white); PnP from the same images: 2.6 mm RMS, 5.2 mm at worst
+    assert float(np.sqrt(np.mean(err**2))) < 0.001 and float(err.max()) < 0.002
+    assert float(np.sqrt(np.mean(err**2))) < 0.5 * float(np.sqrt(np.mean(np.concatenate(
+        pnp_errors)**2)))
+
+
+def test_depth_images_that_do_not_fit(msgs: RigMessages) -> None:
+    from replay.simulate.rig import rig_world
+
+    world = rig_world(seed=0, locations=12)
+    index = next(i for i in range(12) if world.camera_sees("camera2", i))
+    rng = np.random.default_rng(0)
+    image = _wrap(msgs.image(STAMP, "c2", render_image(world, "camera2", world.boards[index],
+                                                       rng)), "/c2", "Image")
+    info = _wrap(msgs.camera_info(STAMP, "c2", world.camera), "/ci", "CameraInfo")
+    depth = _depth_image(msgs, world, "camera2", index, rng, noise_m=0.0)
+
+    def step(d: Any) -> BoardDetection:
+        out = BoardCameraModule(BoardCameraParams(sensor="camera2")).step(ModuleFrame(
+            index=0, stamp_ns=STAMP,
+            inputs={"image": image, "camera_info": info, "depth": _wrap(d, "/d", "Image")}))
+        det = out["board"]
+        assert isinstance(det, BoardDetection)
+        return det
+
+    empty = msgs.t["sensor_msgs/msg/Image"](
+        header=depth.header, height=depth.height, width=depth.width, encoding="16UC1",
+        is_bigendian=0, step=depth.step, data=np.zeros_like(depth.data))
+    assert "0 depth pixels on the plate around the holes" in step(empty).reason
+    rough = _depth_image(msgs, world, "camera2", index, rng, noise_m=0.2)
+    assert "not planar" in step(rough).reason
+    small = msgs.t["sensor_msgs/msg/Image"](
+        header=depth.header, height=10, width=10, encoding="16UC1", is_bigendian=0, step=20,
+        data=np.zeros(200, dtype=np.uint8))
+    with pytest.raises(FusionError, match="the depth image is 10×10, the image 640×480"):
+        step(small)
+    rgb = msgs.t["sensor_msgs/msg/Image"](
+        header=depth.header, height=10, width=10, encoding="rgb8", is_bigendian=0, step=30,
+        data=np.zeros(300, dtype=np.uint8))
+    with pytest.raises(FusionError, match="depth image encoding 'rgb8'"):
+        step(rgb)
 
 
 def _targets(msgs: RigMessages, points: list[tuple[float, float, float, float]]) -> Message:
