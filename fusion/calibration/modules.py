@@ -265,8 +265,9 @@ class BoardCameraModule(_PerMessage):
             found = centres_from_depth(centres_px, det.radii_px, depth_m, intr)
             reason = found if isinstance(found, str) else board_reason(found, BOARD,
                                                                        tolerance=p.tolerance)
-            if reason is not None:
-                return {"board": BoardDetection(**base, centres_px=centres_px, reason=reason)}
+            if isinstance(found, str) or reason is not None:
+                return {"board": BoardDetection(**base, centres_px=centres_px,
+                                                reason=str(reason))}
             return {"board": BoardDetection(**base, centres_m=found, centres_px=centres_px,
                                             outline_px=outline)}
         return {"board": BoardDetection(
