@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
+from replay.errors import RecordingError
 from replay.sources import Recording
 
 __all__ = ["view_recording", "wait_for_ctrl_c"]
@@ -34,24 +34,39 @@ def view_recording(
     """
     from tqdm import tqdm
 
-    from replay.rerun_sink import RerunSink
+    from replay.outputs import finish, prepare_file
+    from replay.rerun_sink import RerunSink, RerunSinkError
 
-    partial = rrd_path.with_name(rrd_path.name + ".partial") if rrd_path is not None else None
-    if rrd_path is not None:
-        rrd_path.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     shown: Counter[str] = Counter()
     skipped: Counter[str] = Counter()
+    unloggable: Counter[str] = Counter()
     selected = [rec.topic(t) for t in topics] if topics else list(rec.topics)
     total = sum(t.count for t in selected)
-    sink = RerunSink(rrd_path=partial, spawn=spawn, connect_url=connect_url, serve_web=serve_web,
-                     recording_id=" + ".join(p.name for p in rec.paths))
+    partial = prepare_file(rrd_path) if rrd_path is not None else None
+    try:
+        sink = RerunSink(rrd_path=partial, spawn=spawn, connect_url=connect_url,
+                         serve_web=serve_web, recording_id=" + ".join(p.name for p in rec.paths))
+    except BaseException:
+        if partial is not None:
+            partial.unlink(missing_ok=True)
+        raise
     try:
         with tqdm(total=total, unit="msg", desc="view", leave=False, disable=not progress or None
                   ) as bar:
             for index, msg in enumerate(rec.messages(topics=topics, start=start_ns, end=end_ns)):
                 sink.set_frame(index, stamp_ns=msg.stamp_ns, log_time_ns=msg.log_time_ns)
-                if sink.log_message(msg):
+                try:
+                    logged = sink.log_message(msg)
+                except RerunSinkError as err:
+                    # A message the viewer cannot show (a damaged definition that lost a field
+                    # of the standard type, say): the recording's fault, named as such.
+                    if not rec.salvaging:
+                        raise RecordingError(", ".join(str(p) for p in rec.paths),
+                                             str(err)) from err
+                    unloggable[msg.topic] += 1
+                    continue
+                if logged:
                     shown[msg.topic] += 1
                 else:
                     skipped[msg.topic] += 1
@@ -61,17 +76,20 @@ def view_recording(
             hold(sink.serve_uri)
         sink.close()
         if partial is not None and rrd_path is not None:
-            os.replace(partial, rrd_path)
+            finish(partial, rrd_path)
     finally:
         sink.close()
-        if partial is not None and partial.exists():
-            partial.unlink()
+        if partial is not None:
+            partial.unlink(missing_ok=True)
     wall = time.perf_counter() - started
     where = f" into {rrd_path}" if rrd_path is not None else ""
     text = (f"logged {sum(shown.values())} messages of {len(shown)} topics{where} "
             f"in {wall:.2f} s")
     if skipped:
         text += f"; not shown (no visual form): {', '.join(sorted(skipped))}"
+    if unloggable:
+        text += (f"; skipped {sum(unloggable.values())} messages the viewer cannot show "
+                 f"(damaged?): {', '.join(sorted(unloggable))}")
     if sink.serve_uri:
         text += f"; serving at {sink.serve_uri}"
     return text

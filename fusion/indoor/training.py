@@ -29,6 +29,7 @@ from fusion.scan_nn import (
     scan_inputs,
     train,
 )
+from replay.hashing import content_sha256
 from replay.simulate.indoor import simulate_indoor
 from replay.simulate.study import CAPTURE_S, simulate_study
 
@@ -205,10 +206,12 @@ def train_from_spec(spec: TrainSpec, *, progress: bool = False) -> TrainedModel:
     """Load (or simulate) the recordings, train, save to ``spec.out`` (atomically)."""
     config = spec.config()
     frames = [load_indoor(p, keep_points=False) for p in spec.recordings]
+    simulated: dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="fusion-replay-train-") as tmp:
         for k, sim in enumerate(spec.simulate):
             for out in _simulate(sim, Path(tmp) / f"sim{k}"):
                 frames.append(load_indoor(out, keep_points=False))
+                simulated[out.relative_to(tmp).as_posix()] = content_sha256(out)
     for f in frames:
         if np.isnan(f.truth_m).all():
             raise FusionError(f"{f.source}: no /ground_truth/scan to train on")
@@ -217,6 +220,11 @@ def train_from_spec(spec: TrainSpec, *, progress: bool = False) -> TrainedModel:
     model.meta = {
         "preset": spec.preset,
         "recordings": [Path(p).name for p in spec.recordings],
+        # what an experiment checks before it scores a recording as test (roles): the given
+        # recordings and every simulated one (the simulator is deterministic, so a scene
+        # written again by `simulate indoor` has the same sha256)
+        "recording_sha256": {Path(p).name: content_sha256(Path(p)) for p in spec.recordings},
+        "simulated_sha256": simulated,
         "simulate": [_describe(s) for s in spec.simulate],
         "seed": config.seed,
     }

@@ -20,7 +20,8 @@ from fusion.indoor import (
     train_from_spec,
     train_spec_from_dict,
 )
-from fusion.scan_nn import NNConfig, TrainedModel
+from fusion.scan_nn import NNConfig, TrainedModel, training_recordings
+from replay.hashing import content_sha256
 from replay.simulate.indoor import MATERIALS
 from replay.simulate.study import STUDY_WINDOW_RAD, scene_from_name, simulate_study
 
@@ -65,6 +66,13 @@ def test_training_on_study_scenes_is_deterministic(tmp_path: Path) -> None:
         assert torch.equal(va, vb)
     assert a.history == b.history
     assert a.meta["simulate"] == ["study-train:1x2:1.0s:seed0"]
+    # provenance: the sha256 of every simulated scene, the same as the scene written again
+    again = simulate_study(split="train", out_dir=tmp_path / "again", rooms=1, scenes=2,
+                           duration_s=1.0)  # fmt: skip
+    hashes = {f"sim0/{r.path.name}": content_sha256(r.path) for r in again}
+    assert len(hashes) == 2 and a.meta["simulated_sha256"] == hashes
+    assert a.meta["recording_sha256"] == {}
+    assert training_recordings(tmp_path / "a.pt") == hashes
     c = train_from_spec(train_spec_from_dict({**_spec_doc("c.pt"), "train": {
         **_spec_doc()["train"], "seed": 2}}, base_dir=tmp_path))  # fmt: skip
     assert not torch.equal(next(iter(a.model.state_dict().values())),
