@@ -216,8 +216,9 @@ class TrainedModel:
 
 def training_recordings(path: str | Path) -> dict[str, str | None] | None:
     """The recordings a saved model was trained on, from its manifest (``meta``): file name →
-    sha256 (``None`` where the model predates input hashes: then only the name is known).
-    ``None`` when ``path`` is not a scan-nn model file."""
+    sha256 (``None`` where the model predates input hashes: then only the name is known), the
+    runs ``train scan-nn`` simulated included (``sim<k>/<name>`` → sha256). ``None`` when
+    ``path`` is not a scan-nn model file."""
     import torch
 
     src = Path(path)
@@ -233,4 +234,8 @@ def training_recordings(path: str | Path) -> dict[str, str | None] | None:
     hashes = meta.get("recording_sha256", {})
     hashes = hashes if isinstance(hashes, dict) else {}
     names = [str(n) for n in meta.get("recordings", [])]
-    return {n: (str(hashes[n]) if n in hashes else None) for n in names}
+    out: dict[str, str | None] = {n: (str(hashes[n]) if n in hashes else None) for n in names}
+    simulated = meta.get("simulated_sha256", {})
+    if isinstance(simulated, dict):
+        out.update({str(n): str(sha) for n, sha in simulated.items()})
+    return out
