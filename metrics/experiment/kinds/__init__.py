@@ -24,6 +24,8 @@ KINDS: Mapping[str, str] = {
     "scalar": "metrics.experiment.kinds.scalar",
     "tracking": "metrics.experiment.kinds.tracking",
     "detection": "metrics.experiment.kinds.detection",
+    "trajectory": "metrics.experiment.kinds.trajectory",
+    "ap": "metrics.experiment.kinds.ap",
     "distance": "metrics.experiment.kinds.distance",
     "evidence": "metrics.experiment.kinds.evidence",
     "mot3d": "metrics.experiment.kinds.mot3d",
