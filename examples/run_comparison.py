@@ -1,14 +1,16 @@
 """Run a driving-slice comparison end to end: generate its drives, fill in the experiment's
 placeholders, ``compare`` every strategy, build the report.
 
-    .venv/bin/python examples/run_comparison.py driving  [--out out/driving]  [--seeds 5]
-        [--duration-s 20] [--kitti-root ../shared/recordings/kitti/object/training]
-    .venv/bin/python examples/run_comparison.py tracking [--out out/tracking] [--seeds 10]
-        [--duration-s 30]
+    .venv/bin/python examples/run_comparison.py driving  [--out out/driving]  [--seeds 3]
+        [--duration-s 6] [--kitti-root ../shared/recordings/kitti/object/training]
+    .venv/bin/python examples/run_comparison.py tracking [--out out/tracking] [--seeds 3]
+        [--duration-s 10]
     .venv/bin/python examples/run_comparison.py kitti-tracking [--out out/kitti-tracking]
         [--kitti-root ../shared/recordings/kitti/tracking]
 
-(``make driving``, ``make tracking``, ``make kitti-tracking``.) ``driving`` simulates full
+(``make driving``, ``make tracking``, ``make kitti-tracking``.) The defaults run in minutes on
+two shared cores; the issues' full runs are ``--seeds 5 --duration-s 20`` (driving) and
+``--seeds 10 --duration-s 30`` (tracking), an hour or more there. ``driving`` simulates full
 drives (LiDAR clouds, 5 Hz images) for ``examples/driving/compare.toml``, and with
 ``--kitti-root`` (a KITTI object ``training/`` folder) also converts its frames and runs
 ``examples/driving/kitti_object.toml``, printing each box's distance beside the label's.
@@ -17,13 +19,14 @@ drives (LiDAR clouds, 5 Hz images) for ``examples/driving/compare.toml``, and wi
 the first drive of each scene (``--rrd-frames`` frames) into ``OUT/side_by_side/rrd/``.
 ``kitti-tracking`` converts KITTI tracking sequence 0012
 with its PointRCNN detections for ``examples/tracking/kitti.toml``. Drives already in
-``OUT/drives`` are kept (same arguments, same bytes), results are cached by ``compare``; the
+``OUT/drives-<T>s`` are kept (same arguments, same bytes), results are cached by ``compare``; the
 KITTI recordings go to ``OUT/kitti`` (non-commercial data: keep them out of the project).
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 from pathlib import Path
 
@@ -32,10 +35,11 @@ SCENES = ("day", "night")
 
 
 def drives(out: Path, *, seeds: int, duration_s: float, detections_only: bool) -> Path:
-    """``out/drives/{day,night}_<seed>.mcap`` (kept when present)."""
+    """``out/drives-<T>s/{day,night}_<seed>.mcap`` (kept when present: same arguments, same
+    bytes)."""
     from replay.simulate.driving import simulate_driving
 
-    folder = out / "drives"
+    folder = out / f"drives-{duration_s:g}s{'-detections' if detections_only else ''}"
     folder.mkdir(parents=True, exist_ok=True)
     for scene in SCENES:
         for seed in range(seeds):
@@ -61,18 +65,17 @@ def experiment(template: Path, out: Path, **places: Path) -> Path:
 
 def compare(toml: Path, results: Path, *, strategies: list[str] | None = None,
             rrd: bool = True) -> None:
-    """``compare`` + ``report`` (the report in ``results/report``)."""
-    from metrics.experiment import load_experiment, run_experiment
-    from metrics.report import build_report
-
-    config = load_experiment(toml)
-    summary = run_experiment(config, results, rrd=rrd, strategies=strategies,
-                             progress=lambda msg: print(msg, file=sys.stderr))
-    rep = build_report([results], results / "report", seed=config.seed,
-                       resamples=config.bootstrap_resamples, confidence=config.confidence)
-    for path in summary.rrd_paths:
-        print(f"rrd: {path}", file=sys.stderr)
-    print(f"report: {rep.report_md}")
+    """``fusion-replay compare`` (it builds the report in ``results/report`` and prints the
+    headline table)."""
+    cmd = [str(Path(sys.executable).with_name("fusion-replay")), "compare", str(toml),
+           "--out", str(results)]
+    cmd += [a for s in strategies or () for a in ("--strategy", s)]
+    if not rrd:
+        cmd.append("--no-rrd")
+    print("$ " + " ".join(cmd), file=sys.stderr)
+    done = subprocess.run(cmd, check=False)
+    if done.returncode:
+        sys.exit(done.returncode)
 
 
 def side_by_side(toml: Path, out: Path, *, recordings: int, frames: int,
@@ -142,8 +145,8 @@ def main() -> None:
         compare(toml, out / "results", strategies=args.strategy, rrd=not args.no_rrd)
         return
     tracking = args.comparison == "tracking"
-    folder = drives(out, seeds=args.seeds or (10 if tracking else 5),
-                    duration_s=args.duration_s or (30.0 if tracking else 20.0),
+    folder = drives(out, seeds=args.seeds or 3,
+                    duration_s=args.duration_s or (10.0 if tracking else 6.0),
                     detections_only=tracking)
     template = EXAMPLES / ("tracking" if tracking else "driving") / "compare.toml"
     toml = experiment(template, out, DRIVES=folder)

@@ -11,6 +11,7 @@ import click
 
 from metrics.errors import MetricsError
 from metrics.references import Reference, references_for, references_from_list
+from metrics.report.driving import driving_tables, fig_distance_error, fig_scene_classes
 from metrics.report.figures import (
     fig_bars,
     fig_classes,
@@ -151,6 +152,15 @@ def figure_caption(stem: str, top: Summary) -> str:
     if stem == "scatter":
         return (f"Fused (predicted) against true range of every scored beam of the first range "
                 f"metric over {top.over}; dashed: predicted = true.")
+    if stem.startswith("scenes-"):
+        return (f"Precision, FP rate and miss rate per class of {stem[7:]}, each tag of the "
+                f"{top.scope} role (hatching) beside the others, per strategy, with {pct} % "
+                "block-bootstrap intervals.")
+    if stem.startswith("distance-"):
+        return (f"Mean absolute error of each strategy's object distance ({stem[9:]}) against "
+                f"the true distance to the nearest point of the object's 3D box over {top.over}, "
+                "in bins of the true distance; beneath, the share of objects that got a "
+                "distance.")
     if stem.startswith("classes-"):
         return (f"Precision, FP rate and miss rate per class of {stem[8:]} over {top.over}, "
                 f"with {pct} % block-bootstrap intervals.")
@@ -226,14 +236,17 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
     class_md: list[str] = []
     class_files: list[str] = []
     head_classes: dict[str, dict[str, Summary]] = {}
-    for g in (x for x in groups if x.kind == "role"):
+    tag_classes: dict[str, dict[str, dict[str, Summary]]] = {}
+    for g in (x for x in groups if x.kind in ("role", "tag")):
         ct = _class_tables(results, g, refs, headline=g is head, **kw)
         if g is head:
             head_classes = ct
+        elif g.kind == "tag" and g.role == head.role and ct:
+            tag_classes[str(g.tag)] = ct
         for m, t in ct.items():
             text = class_markdown(t)
             stem = f"classes-{m}" if g is head else f"classes-{m}-{g.name}"
-            if g is head:
+            if g is head or (g.kind == "tag" and g.role == head.role):
                 class_md += [f"## Per class: {m} ({g.name})", "", text]
             class_files.append(stem)
             files.append(_write(out_dir / f"{stem}.md", text))
@@ -245,6 +258,13 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
         fig_dir.mkdir(exist_ok=True)
         for m, t in head_classes.items():
             figs += fig_classes(t, fig_dir / f"classes-{m}")
+            if len(tag_classes) > 1:  # e.g. day and night
+                figs += fig_scene_classes(tag_classes,
+                                          [(m, st) for st in ("precision", "fp_rate",
+                                                              "miss_rate")],
+                                          fig_dir / f"scenes-{m}")
+        figs += fig_distance_error([r for r in results if r.recording in head.recordings],
+                                   fig_dir / "distance")
         figs += fig_bars(top, fig_dir / "bars")
         figs += fig_matrix(top, fig_dir / "paired")
         for rec in (g.name for g in groups if g.kind == "recording"):
@@ -270,6 +290,9 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
 
         files.append(_write(out_dir / "diff.csv", pl.DataFrame(rows).write_csv(
             float_precision=6)))
+    driving_md, driving_files = driving_tables(results, groups, head, tables, out_dir,
+                                               write=_write)
+    files += driving_files
     # report.md
     rel = [f.relative_to(out_dir) for f in files]
     recordings = sorted({r.recording for r in results})
@@ -278,7 +301,7 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
              f"{len(results)} results: {len(recordings)} recordings × "
              f"{len({r.strategy for r in results})} strategies. Roles — {roles}. The first "
              f"table is the {head.name} role's; no table pools two roles.", "", md_head,
-             *class_md, "## Per recording", "", by_rec,
+             *class_md, *driving_md, "## Per recording", "", by_rec,
              *(["## Seeds", "", seeds_md] if seeds_md is not None else []),
              *([f"## Against {top.labels.get(top.baseline or '', top.baseline)} (paired)", "",
                 paired_md, "[paired.csv](paired.csv)", ""] if paired_md is not None else [])]

@@ -11,7 +11,10 @@ its statistics is a function of any subset of rows (the pooled value of the fram
   chosen frames and scores them (TrackEval's combination over sequences; AP over frames), so
   association and ranking are scored on the resample itself;
 * ``trajectory`` — the pose's error: RMSE, mean, … of the chosen poses;
-* ``map`` (one final map per recording) — one row per recording: the mean over recordings.
+* ``map`` (one final map per recording) — one row per recording: the mean over recordings;
+* ``distance``, ``evidence`` (the driving kinds) — the frame's sums (objects, covered objects,
+  absolute and squared errors; per class the objects and their summed masses): every
+  statistic is the ratio of pooled sums, as the kind's own summary computes it.
 
 Rows begin with two columns ``owner`` (which result) and ``sequence`` (which recording) so that
 a statistic can find the sequences a row points into; a paired comparison stacks two results'
@@ -24,7 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -226,6 +229,104 @@ class PerRecordingData(KindData):
 
     def counts(self, rows: F64, stat: str) -> dict[str, int]:
         return {"maps": int(rows.shape[0])}
+
+
+class SumsData(KindData):
+    """Kinds whose per-frame rows are sums and whose statistics are functions of pooled sums
+    (``distance``, ``evidence``). The sums' keys come from the result's statistics, so every
+    result of a metric has the same columns (a key absent from a frame is 0); a row is the
+    frame's objects, then its sums."""
+
+    def keys(self, stats: Sequence[str]) -> tuple[str, ...]:
+        raise NotImplementedError
+
+    def objects(self, keys: Sequence[str], sums: F64) -> F64:
+        """``(T,)`` the objects each frame scored (the N of a cell, the block-length series)."""
+        raise NotImplementedError
+
+    def pooled(self, stat: str, sums: Mapping[str, float]) -> float:
+        raise NotImplementedError
+
+    def frames(self, result: SavedResult, metric: str, frames_df: Any, *, owner: int,
+               sequence: int, pool: Pool) -> Frames | None:
+        stats = [str(v["stat"]) for v in result.spec.get("metrics", {}).values()
+                 if v.get("metric") == metric]
+        keys = pool.payload.setdefault((-1, -1), self.keys(stats))
+        idx, sums = _wide(frames_df, metric, keys)
+        if idx.size == 0:
+            return None
+        n = self.objects(keys, sums)
+        return Frames(frames=idx, rows=_with_head(np.column_stack([n, sums]), owner, sequence),
+                      series=n)
+
+    def statistic(self, stat: str, pool: Pool, params: Mapping[str, Any]) -> Statistic:
+        keys = pool.payload.get((-1, -1), ())
+
+        def run(rows: F64) -> float:
+            if rows.shape[0] == 0:
+                return math.nan
+            tot = rows[:, HEAD + 1:].sum(axis=0)
+            return self.pooled(stat, dict(zip(keys, tot.tolist(), strict=True)))
+        return run
+
+    def counts(self, rows: F64, stat: str) -> dict[str, int]:
+        return {"frames": int(rows.shape[0]), "objects": int(rows[:, HEAD].sum())}
+
+
+class DistanceData(SumsData):
+    """``distance``: MAE / RMSE over the covered objects, coverage over the objects, class
+    accuracy over the matched pairs (:func:`metrics.distance.distance_stats`)."""
+
+    KEYS: ClassVar[tuple[str, ...]] = (
+        "n_truth", "n_covered", "abs_sum", "sq_sum", "centre_abs_sum", "centre_sq_sum", "n_class",
+        "n_class_correct")
+    NAMES: ClassVar[Mapping[str, str]] = {
+        "mae_m": "distance/mae_m", "rmse_m": "distance/rmse_m",
+        "centre_mae_m": "distance_centre/mae_m", "centre_rmse_m": "distance_centre/rmse_m",
+        "coverage": "distance/coverage", "class_accuracy": "class/accuracy"}
+
+    def keys(self, stats: Sequence[str]) -> tuple[str, ...]:
+        return self.KEYS
+
+    def objects(self, keys: Sequence[str], sums: F64) -> F64:
+        return sums[:, 0]
+
+    def pooled(self, stat: str, sums: Mapping[str, float]) -> float:
+        from metrics.distance import distance_stats
+
+        if stat in ("n", "n_covered"):
+            return sums["n_truth" if stat == "n" else "n_covered"]
+        if stat not in self.NAMES:
+            raise MetricsError(f"distance metrics have no statistic {stat!r}")
+        return float(distance_stats(sums, ())[self.NAMES[stat]])
+
+
+class EvidenceData(SumsData):
+    """``evidence``: per class, the mean mass over its matched objects (summed masses over the
+    summed objects)."""
+
+    def keys(self, stats: Sequence[str]) -> tuple[str, ...]:
+        out: dict[str, None] = {}
+        for st in stats:
+            cls, _, name = st.rpartition("/")
+            if name == "n" or name.startswith("m_"):
+                out.setdefault(f"{cls}/n", None)
+            if name.startswith("m_"):
+                out.setdefault(f"{cls}/sum_{name}", None)
+        return tuple(out)
+
+    def objects(self, keys: Sequence[str], sums: F64) -> F64:
+        cols = [i for i, k in enumerate(keys) if k.endswith("/n")]
+        return sums[:, cols].sum(axis=1) if cols else np.zeros(sums.shape[0])
+
+    def pooled(self, stat: str, sums: Mapping[str, float]) -> float:
+        cls, _, name = stat.rpartition("/")
+        if f"{cls}/n" not in sums or (name != "n" and f"{cls}/sum_{name}" not in sums):
+            raise MetricsError(f"evidence metrics have no statistic {stat!r}")
+        n = sums[f"{cls}/n"]
+        if name == "n":
+            return n
+        return sums[f"{cls}/sum_{name}"] / n if n else math.nan
 
 
 class IndexData(KindData):
@@ -448,5 +549,7 @@ KIND_DATA: dict[str, KindData] = {
     "tracking": TrackingData(),
     "trajectory": TrajectoryData(),
     "ap": APData(),
+    "distance": DistanceData(),
+    "evidence": EvidenceData(),
 }
 """The kinds the report knows how to resample (others: one value per recording)."""

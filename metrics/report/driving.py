@@ -9,7 +9,10 @@ day/night figures, and the per-object distance listing of ``distance`` results.
   scene (day vs night), with intervals;
 * :func:`object_distance_lines` — every scored object of a ``distance`` metric with each
   strategy's estimated depth and distance beside the truth (the KITTI low- vs mid-level
-  check: label ``z`` against each variant).
+  check: label ``z`` against each variant);
+* :func:`driving_tables` — what ``report`` adds for experiments with a ``distance`` or
+  ``evidence`` metric: each metric's table for the headline role and each of its tags (day,
+  night), with the references quoted for that table, and the per-object distance listing.
 """
 
 from __future__ import annotations
@@ -18,16 +21,29 @@ import csv
 import dataclasses
 import io
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from metrics.report.groups import Group
 from metrics.report.summary import Summary, strategy_order
 from metrics.results import SavedResult
 
-__all__ = ["fig_distance_error", "fig_scene_classes", "metric_tables", "object_distance_lines"]
+__all__ = [
+    "DRIVING_KINDS",
+    "driving_tables",
+    "fig_distance_error",
+    "fig_scene_classes",
+    "metric_tables",
+    "object_distance_lines",
+]
+
+DRIVING_KINDS = ("distance", "evidence")
+"""Kinds whose experiments get :func:`driving_tables`."""
+MAX_LISTED = 40
+"""report.md lists the scored objects when there are at most this many (else objects-*.md)."""
 
 
 def metric_tables(summary: Summary) -> dict[str, Summary]:
@@ -198,3 +214,40 @@ def object_distance_lines(results: Sequence[SavedResult], *, metric: str = "dist
             cells.append(f"{num(z)} / {num(d)}")
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def driving_tables(results: Sequence[SavedResult], groups: Sequence[Group], head: Group,
+                   tables: Mapping[str, Summary], out_dir: Path,
+                   write: Callable[[Path, str], Path]) -> tuple[list[str], list[Path]]:
+    """report.md's driving sections and the files behind them (nothing for other
+    experiments): per metric, ``metric-<metric>-<group>.md`` for the headline role and each of
+    its tags; per ``distance`` metric, ``objects-<metric>.md`` over the headline role."""
+    from metrics.report.tables import markdown_table
+
+    kinds = {str(v.get("kind")) for r in results for v in r.spec.get("metrics", {}).values()}
+    if not kinds & set(DRIVING_KINDS):
+        return [], []
+    chosen = [head, *(g for g in groups if g.kind == "tag" and g.role == head.role)]
+    md: list[str] = []
+    files: list[Path] = []
+    per_group = {g.name: metric_tables(tables[g.name]) for g in chosen}
+    for metric, summ in per_group[head.name].items():
+        title = summ.columns[0].title if summ.columns else metric
+        for g in chosen:
+            t = per_group[g.name].get(metric)
+            if t is None:
+                continue
+            text = markdown_table(t)
+            files.append(write(out_dir / f"metric-{metric}-{g.name}.md", text))
+            md += [f"## {title} ({g.name})", "", text, ""]
+    for metric in _distance_metrics(results):
+        lines = object_distance_lines([r for r in results if r.recording in head.recordings],
+                                      metric=metric)
+        if len(lines) <= 2:
+            continue
+        files.append(write(out_dir / f"objects-{metric}.md", "\n".join(lines) + "\n"))
+        md += [f"## Objects of {metric}: estimated depth z / distance beside the truth", ""]
+        md += (lines if len(lines) - 2 <= MAX_LISTED else
+               [f"{len(lines) - 2} objects: [objects-{metric}.md](objects-{metric}.md)"])
+        md.append("")
+    return md, files

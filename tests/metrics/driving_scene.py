@@ -26,7 +26,8 @@ CLASSES = ("Car", "Pedestrian", "Cyclist")
 STAMPS = (1_000_000_000, 1_100_000_000)
 
 
-def write_scene(path: Path) -> Path:
+def write_scene(path: Path, *, shift_ns: int = 0) -> Path:
+    """The scene; ``shift_ns`` moves every stamp (a second recording with other bytes)."""
     from replay.convert import driving_topics as dt
     from replay.sources.writer import McapWriter
 
@@ -35,8 +36,8 @@ def write_scene(path: Path) -> Path:
         dt.register_driving_types(store)
         for topic in (dt.TF_STATIC, dt.GT_2D, dt.GT_3D, dt.GT_OBJECTS, dt.CAMERA_DETECTIONS):
             out.add_topic(topic, dt.TOPICS[topic], latched=topic == dt.TF_STATIC)
-        out.write_raw(dt.TF_STATIC, STAMPS[0], store.serialize_cdr(dt.tf_message(
-            store, STAMPS[0], [(dt.LIDAR_FRAME, dt.CAMERA_FRAME, (2.0, 0.0, 0.0),
+        out.write_raw(dt.TF_STATIC, STAMPS[0] + shift_ns, store.serialize_cdr(dt.tf_message(
+            store, STAMPS[0] + shift_ns, [(dt.LIDAR_FRAME, dt.CAMERA_FRAME, (2.0, 0.0, 0.0),
                                 (0.0, 0.0, 0.0, 1.0))]), dt.TOPICS[dt.TF_STATIC]))
         ids = ("a", "b", "c")
         names = ("Car", "Pedestrian", "Cyclist")
@@ -44,7 +45,7 @@ def write_scene(path: Path) -> Path:
         sizes = np.array([[4.0, 2.0, 1.5], [1.0, 1.0, 2.0], [1.0, 1.0, 1.0]])
         xyxy = np.array([[100.0, 100, 200, 200], [400, 100, 450, 200], [600, 100, 605, 110]])
         one_hot = np.eye(3)
-        for k, stamp in enumerate(STAMPS):
+        for k, stamp in enumerate(t + shift_ns for t in STAMPS):
             rows = [0, 1, 2] if k == 0 else [0]
             out.write_raw(dt.GT_3D, stamp, dt.encode_boxes_3d(stamp, dt.LIDAR_FRAME, dt.BoxSet3D(
                 centres_m=centres[rows], sizes_lwh_m=sizes[rows],

@@ -132,3 +132,41 @@ def test_difficulty_presets() -> None:
     assert (custom.min_height_px, custom.max_occlusion, custom.name) == (40.0, 2, "hard+custom")
     with pytest.raises(MetricsError, match=r"d.colour: unknown key"):
         difficulty_from_spec({"colour": 1}, "d")
+
+
+def test_report_pools_the_driving_kinds_per_frame_and_tables_them_per_tag(
+        tmp_path: Path) -> None:
+    from metrics.report import build_report
+    from metrics.report.summary import summarise
+
+    write_scene(tmp_path / "day.mcap")
+    write_scene(tmp_path / "night.mcap", shift_ns=1_000_000_000)
+    doc = copy.deepcopy(DOC)
+    doc["experiment"] = {"name": "scene", "recordings": ["day.mcap", "night.mcap"],
+                         "tags": {"day": ["day.mcap"], "night": ["night.mcap"]}}
+    doc["references"] = [{"source": "a study", "strategy": "module", "subset": "test-night",
+                          "values": {"det/Car/precision": 12.5, "ds/Car/m_car": 0.25}}]
+    config = experiment_from_dict(doc, source="scene.toml", base_dir=tmp_path)
+    run_experiment(config, tmp_path / "out", rrd=False)
+    results = find_results(tmp_path / "out")
+    one = next(r.summary for r in results if r.strategy == "module" and r.recording == "day")
+    # two copies of one scene: the pooled per-frame sums give each recording's own values
+    table = summarise(results, scope="test", recordings=("day", "night"))
+    cell = table.cells
+    assert cell[("module", "dist/mae_m")].value == pytest.approx(one["dist/mae_m"])
+    assert cell[("module", "dist/coverage")].value == pytest.approx(100 * one["dist/coverage"])
+    assert cell[("module", "dist/n")].value == 2 * one["dist/n"]
+    assert cell[("module", "ds/Car/m_car")].value == pytest.approx(0.8)
+    assert cell[("module", "ds/Pedestrian/m_theta")].value == pytest.approx(0.05)
+    assert cell[("module", "dist/mae_m")].counts["objects"] == 2 * 4
+    rep = build_report([tmp_path / "out"], tmp_path / "report")
+    md = rep.report_md.read_text()
+    for section in ("## Per class: det (test-day)", "## Per class: det (test-night)",
+                    "(test-night)\n", "## Objects of dist: estimated depth z"):
+        assert section in md
+    night = (tmp_path / "report" / "classes-det-test-night.md").read_text()
+    assert "12.5" in night  # the quoted figure, in its tag's per-class table only
+    assert "12.5" not in (tmp_path / "report" / "classes-det-test-day.md").read_text()
+    assert "0.25" in (tmp_path / "report" / "metric-ds-test-night.md").read_text()
+    figures = {p.name for p in (tmp_path / "report" / "figures").iterdir()}
+    assert {"scenes-det.png", "distance-dist.png", "distance-dist_mod.png"} <= figures

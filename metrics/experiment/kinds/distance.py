@@ -219,8 +219,8 @@ class DistanceKind(MetricKind):
         ("mae_m", "MAE", "m", "lower"),
         ("rmse_m", "RMSE", "m", "lower"),
         ("centre_mae_m", "MAE (centre)", "m", "lower"),
-        ("coverage", "Coverage", "%", "higher"),
-        ("class_accuracy", "Class acc.", "%", "higher"),
+        ("coverage", "Coverage", "fraction", "higher"),
+        ("class_accuracy", "Class acc.", "fraction", "higher"),
         ("n", "Objects", "count", "higher"),
     )
 

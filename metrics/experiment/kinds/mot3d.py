@@ -86,10 +86,10 @@ class Mot3dKind(MetricKind):
     name = "mot3d"
     keys = ("kind", "pred", "kitti_labels", "classes", "similarity", "label")
     stats = (
-        ("sAMOTA", "sAMOTA", "%", "higher"),
-        ("AMOTA", "AMOTA", "%", "higher"),
-        ("AMOTP", "AMOTP", "%", "higher"),
-        ("MOTA", "MOTA (best threshold)", "%", "higher"),
+        ("sAMOTA", "sAMOTA", "fraction", "higher"),
+        ("AMOTA", "AMOTA", "fraction", "higher"),
+        ("AMOTP", "AMOTP", "fraction", "higher"),
+        ("MOTA", "MOTA (best threshold)", "fraction", "higher"),
     )
 
     def check(self, ctx: CheckContext, metric: str, table: dict[str, Any]) -> None:
