@@ -63,9 +63,14 @@ class Pool:
 
     payload: dict[tuple[int, int], Any] = field(default_factory=dict)
     memo: dict[bytes, Mapping[str, float]] = field(default_factory=dict)
+    parts: dict[tuple[int, int, str, bytes], Any] = field(default_factory=dict)
+    """Per (owner, sequence, group, chosen positions) an evaluated part (tracking: a recording
+    drawn whole, or k times whole, by a cluster bootstrap recurs in many resamples)."""
 
 
 Statistic = Callable[[F64], float]
+Part = tuple[Any, I64, tuple[int, int]]
+"""One sequence of a resample: its payload, the chosen positions (sorted), (owner, sequence)."""
 
 
 class KindData:
@@ -333,9 +338,10 @@ class IndexData(KindData):
     """Kinds scored on whole sequences (tracking, AP): a row is a frame's position; the
     statistic gathers each (owner, sequence)'s chosen positions and scores them."""
 
-    def score(self, parts: Sequence[tuple[Any, I64]], params: Mapping[str, Any]) \
+    def score(self, parts: Sequence[Part], params: Mapping[str, Any], pool: Pool) \
             -> Mapping[str, float]:
-        """Every statistic over ``(payload, sorted positions)`` of several sequences."""
+        """Every statistic over ``(payload, sorted positions, (owner, sequence))`` of several
+        sequences."""
         raise NotImplementedError
 
     def statistic(self, stat: str, pool: Pool, params: Mapping[str, Any]) -> Statistic:
@@ -346,8 +352,8 @@ class IndexData(KindData):
                 for owner, seq in sorted({(int(o), int(s)) for o, s in rows[:, :2]}):
                     sel = (rows[:, 0] == owner) & (rows[:, 1] == seq)
                     parts.append((pool.payload[(owner, seq)],
-                                  np.sort(rows[sel, 2].astype(np.int64))))
-                pool.memo[key] = self.score(parts, params)
+                                  np.sort(rows[sel, 2].astype(np.int64)), (owner, seq)))
+                pool.memo[key] = self.score(parts, params, pool)
             return float(pool.memo[key].get(stat, math.nan))
         return run
 
@@ -426,19 +432,27 @@ class TrackingData(IndexData):
         return Frames(frames=counts["frame"].to_numpy().astype(np.int64),
                       rows=_with_head(values, owner, sequence), series=n_gt + n_pred)
 
-    def score(self, parts: Sequence[tuple[Any, I64]], params: Mapping[str, Any]) \
+    def score(self, parts: Sequence[Part], params: Mapping[str, Any], pool: Pool) \
             -> Mapping[str, float]:
         from metrics.tracking import combine_results, evaluate_sequence, sequence_from_frames
 
         threshold = float(params.get("core_threshold", 0.5))
+        memo = pool.parts
         results = []
-        for seqs, idx in parts:
-            for q in seqs.values():
+        for seqs, idx, (owner, sequence) in parts:
+            for g, q in seqs.items():
+                key = (owner, sequence, g, idx.tobytes())
+                if key in memo:
+                    results.append(memo[key])
+                    continue
                 whole = idx.size == q.num_frames and bool(np.all(idx == np.arange(idx.size)))
                 seq = q if whole else sequence_from_frames(
                     gt_ids=[q.gt_ids[i] for i in idx], pred_ids=[q.pred_ids[i] for i in idx],
                     similarity=[q.similarity[i] for i in idx])
-                results.append(evaluate_sequence(seq, threshold=threshold))
+                res = evaluate_sequence(seq, threshold=threshold)
+                if idx.size % max(1, q.num_frames) == 0 and np.unique(idx).size == q.num_frames:
+                    memo[key] = res  # a recording drawn whole k times: it recurs
+                results.append(res)
         if not results:
             return {}
         return {k: float(v) for k, v in combine_results(results).summary().items()}
@@ -528,11 +542,11 @@ class APData(IndexData):
         values = np.stack([np.arange(idx.size, dtype=np.float64), n_gt, n_pred], axis=1)
         return Frames(frames=idx, rows=_with_head(values, owner, sequence), series=n_gt + n_pred)
 
-    def score(self, parts: Sequence[tuple[Any, I64]], params: Mapping[str, Any]) \
+    def score(self, parts: Sequence[Part], params: Mapping[str, Any], pool: Pool) \
             -> Mapping[str, float]:
         from metrics.experiment.kinds.ap import ap_scores
 
-        frames = [f for payload, idx in parts for f in (payload[i] for i in idx)]
+        frames = [f for payload, idx, _ in parts for f in (payload[i] for i in idx)]
         classes = params.get("classes") or None
         return ap_scores(frames, params, classes)[0] if frames else {}
 

@@ -57,7 +57,9 @@ def metric_tables(summary: Summary) -> dict[str, Summary]:
         cols = tuple(c for c in summary.columns if c.key.split("/", 1)[0] == m)
         refs = tuple(r for r in summary.references
                      if any(k.split("/", 1)[0] == m for k in r.values))
-        out[m] = dataclasses.replace(summary, columns=cols, references=refs)
+        titles = {c.title for c in cols}
+        out[m] = dataclasses.replace(summary, columns=cols, references=refs, notes={
+            k: v for k, v in summary.notes.items() if k in titles})
     return out
 
 

@@ -153,11 +153,16 @@ def long_table(results: Sequence[SavedResult]) -> pl.DataFrame:
 
 def _columns(results: Sequence[SavedResult]) -> tuple[Column, ...]:
     seen: dict[str, Column] = {}
-    order: dict[str, tuple[int, str]] = {}
+    order: dict[str, tuple[int, int, str]] = {}
+    metric_rank: dict[str, int] = {}
     for r in results:
         for key, s in r.spec.get("metrics", {}).items():
+            metric = str(s.get("metric", key.split("/")[0]))
+            # a metric's columns stay together (results of one metric may list different
+            # statistics: range columns only where boxes carry ranges)
+            rank = metric_rank.setdefault(metric, int(s.get("column", 0)))
             if key not in seen:
-                order[key] = (int(s.get("column", 0)), key)
+                order[key] = (rank, int(s.get("column", 0)), key)
                 seen[key] = Column(key=key, title=str(s["title"]), label=str(s["label"]),
                                    unit=str(s["unit"]), better=str(s["better"]),
                                    metric=str(s.get("metric", key.split("/")[0])),
@@ -332,7 +337,10 @@ def summarise(results: Sequence[SavedResult], *, scope: str = "all", seed: int =
                 stat = col.key.split("/", 1)[1]
                 cell = metric_cell(m, s, stat, seed=seed_of(seed, si, mi), **kw)
                 cells[(s, col.key)] = cell.scaled(_scale(col.unit))
-        first = cells.get((strategies[0], cols[0].key), NAN_CELL)
+        # the note's N and method: the first strategy with a value (camera-only boxes have no
+        # distance, for one)
+        first = next((c for c in (cells.get((s, cols[0].key), NAN_CELL) for s in strategies)
+                      if math.isfinite(c.value)), NAN_CELL)
         notes.setdefault(cols[0].title, _note(cols[0], first))
         for col in cols:
             stat = col.key.split("/", 1)[1]

@@ -180,3 +180,40 @@ def test_a_stochastic_strategy_over_seeds(shared_dir: Path, tmp_path: Path) -> N
     seeds_md = (rep.out_dir / "seeds.md").read_text()
     assert seeds_md.count("| RANSAC |") == 0 and seeds_md.count("| ransac |") == 4
     assert "mean ± std" in seeds_md and "4 seeds" in rep.markdown_table
+
+
+def test_tracking_cells_score_a_recording_drawn_whole_once_and_the_same() -> None:
+    """A cluster bootstrap draws whole recordings (some twice): each such part is scored once
+    (Pool.parts) and the statistic equals a fresh evaluation of the same rows."""
+    from metrics.report.data import Pool, TrackingData
+    from metrics.tracking import combine_results, evaluate_sequence, sequence_from_frames
+
+    rng = np.random.default_rng(3)
+
+    def seq(n: int) -> Any:
+        gt = [np.arange(2, dtype=np.int64) for _ in range(n)]
+        pred = [np.array([0, 1 + (t > n // 2)], dtype=np.int64) for t in range(n)]
+        sim = [np.clip(np.eye(2) * 0.9 + rng.normal(0, 0.05, (2, 2)), 0, 1) for _ in range(n)]
+        return sequence_from_frames(gt_ids=gt, pred_ids=pred, similarity=sim)
+
+    seqs = [seq(8), seq(6)]
+    pool = Pool()
+    rows = []
+    for k, q in enumerate(seqs):
+        pool.payload[(0, k)] = {"all": q}
+        t = np.arange(q.num_frames, dtype=np.float64)
+        rows.append(np.stack([np.zeros_like(t), np.full_like(t, k), t], axis=1))
+    stat = TrackingData().statistic("MOTA", pool, {"core_threshold": 0.5})
+    twice = np.concatenate([rows[0], rows[0], rows[1]])  # recording 0 drawn twice
+    got = stat(twice)
+    assert len(pool.parts) == 2  # recording 0 (drawn twice) and 1: both whole, kept
+    doubled = sequence_from_frames(
+        gt_ids=[g for g in seqs[0].gt_ids for _ in range(2)],
+        pred_ids=[p for p in seqs[0].pred_ids for _ in range(2)],
+        similarity=[s for s in seqs[0].similarity for _ in range(2)])
+    want = combine_results([evaluate_sequence(doubled), evaluate_sequence(seqs[1])])
+    assert got == pytest.approx(float(want.summary()["MOTA"]))
+    assert TrackingData().statistic("MOTA", Pool(payload=dict(pool.payload)),
+                                    {"core_threshold": 0.5})(twice) == got
+    stat(rows[1][:3])  # a block of frames: scored, not kept
+    assert len(pool.parts) == 2
