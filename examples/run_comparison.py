@@ -17,7 +17,11 @@ drives (LiDAR clouds, 5 Hz images) for ``examples/driving/compare.toml``, and wi
 ``tracking`` simulates detection-only drives (``--image-hz 0 --no-points``) for
 ``examples/tracking/compare.toml``. Both write the side-by-side ``.rrd`` of every strategy on
 the first drive of each scene (``--rrd-frames`` frames) into ``OUT/side_by_side/rrd/``.
-``kitti-tracking`` converts KITTI tracking sequence 0012
+The tracking comparisons run ``compare --no-report`` and write the test role's table of each
+metric into ``OUT/results/tables/`` (the report's cells and quoted figures, 100 / 200
+resamples, no pairwise matrix): tracking cells re-score TrackEval on every resample, so
+``fusion-replay report OUT/results --out OUT/report`` (every tag, recording and pair) takes
+hours on two cores. ``kitti-tracking`` converts KITTI tracking sequence 0012
 with its PointRCNN detections for ``examples/tracking/kitti.toml``. Drives already in
 ``OUT/drives-<T>s`` are kept (same arguments, same bytes), results are cached by ``compare``; the
 KITTI recordings go to ``OUT/kitti`` (non-commercial data: keep them out of the project).
@@ -26,6 +30,7 @@ KITTI recordings go to ``OUT/kitti`` (non-commercial data: keep them out of the 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -64,26 +69,51 @@ def experiment(template: Path, out: Path, **places: Path) -> Path:
 
 
 def compare(toml: Path, results: Path, *, strategies: list[str] | None = None,
-            rrd: bool = True) -> None:
+            rrd: bool = True, report: bool = True) -> None:
     """``fusion-replay compare`` (it builds the report in ``results/report`` and prints the
-    headline table)."""
+    headline table, unless ``report`` is false)."""
     cmd = [str(Path(sys.executable).with_name("fusion-replay")), "compare", str(toml),
            "--out", str(results)]
     cmd += [a for s in strategies or () for a in ("--strategy", s)]
     if not rrd:
         cmd.append("--no-rrd")
+    if not report:
+        cmd.append("--no-report")
     print("$ " + " ".join(cmd), file=sys.stderr)
     done = subprocess.run(cmd, check=False)
     if done.returncode:
         sys.exit(done.returncode)
 
 
+def test_tables(results: Path, out: Path, *, resamples: int) -> None:
+    """The test role's table of each metric (``out/<metric>.md``, printed), with the report's
+    cells and the quoted references but without its pairwise matrix and the per-tag and
+    per-recording intervals: tracking cells re-score TrackEval on every resample, and the full
+    ``fusion-replay report`` of a tracking comparison takes hours on two cores."""
+    from metrics.references import references_for, references_from_list
+    from metrics.report.driving import metric_tables
+    from metrics.report.summary import summarise
+    from metrics.report.tables import markdown_table
+    from metrics.results import find_results, read_listing
+
+    found = find_results(results)
+    refs = references_from_list(read_listing(results).get("references"),
+                                where=f"{results}/experiment.json: references")
+    recordings = sorted({r.recording for r in found})
+    table = summarise(found, scope="test", recordings=recordings, resamples=resamples,
+                      title=f"the {len(recordings)} test recordings, pooled")
+    table = dataclasses.replace(table, references=references_for(refs, "test", headline=True))
+    out.mkdir(parents=True, exist_ok=True)
+    for metric, t in metric_tables(table).items():
+        text = markdown_table(t)
+        (out / f"{metric}.md").write_text(text)
+        print(f"## {metric}\n\n{text}\n")
+
+
 def side_by_side(toml: Path, out: Path, *, recordings: int, frames: int,
                  strategies: list[str] | None = None) -> None:
     """The strategies side by side in Rerun on the first drive of each scene (the first
     ``frames`` frames): ``out/rrd/<recording>.rrd`` (a whole comparison's would be GBs)."""
-    import dataclasses
-
     from metrics.experiment import load_experiment, run_experiment
 
     config = load_experiment(toml)
@@ -142,7 +172,9 @@ def main() -> None:
                               "*_0012.txt")))
         toml = experiment(EXAMPLES / "tracking" / "kitti.toml", out, KITTI_RECORDINGS=folder,
                           KITTI_LABELS=root / "training" / "label_02")
-        compare(toml, out / "results", strategies=args.strategy, rrd=not args.no_rrd)
+        compare(toml, out / "results", strategies=args.strategy, rrd=not args.no_rrd,
+                report=False)
+        test_tables(out / "results", out / "results" / "tables", resamples=200)
         return
     tracking = args.comparison == "tracking"
     folder = drives(out, seeds=args.seeds or 3,
@@ -150,7 +182,9 @@ def main() -> None:
                     detections_only=tracking)
     template = EXAMPLES / ("tracking" if tracking else "driving") / "compare.toml"
     toml = experiment(template, out, DRIVES=folder)
-    compare(toml, out / "results", strategies=args.strategy, rrd=False)
+    compare(toml, out / "results", strategies=args.strategy, rrd=False, report=not tracking)
+    if tracking:
+        test_tables(out / "results", out / "results" / "tables", resamples=100)
     if not args.no_rrd:
         side_by_side(toml, out / "side_by_side", recordings=1, frames=args.rrd_frames,
                      strategies=args.strategy)
