@@ -26,6 +26,9 @@ KINDS: Mapping[str, str] = {
     "detection": "metrics.experiment.kinds.detection",
     "trajectory": "metrics.experiment.kinds.trajectory",
     "ap": "metrics.experiment.kinds.ap",
+    "distance": "metrics.experiment.kinds.distance",
+    "evidence": "metrics.experiment.kinds.evidence",
+    "mot3d": "metrics.experiment.kinds.mot3d",
 }
 METRIC_KINDS = tuple(KINDS)
 
