@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linear_sum_assignment
 
 from metrics.errors import MetricsError
+from metrics.lsap import linear_sum_assignment
 
 __all__ = [
     "DetectionCounts",

@@ -74,7 +74,7 @@ def match_to_truth(estimated_xyxy: npt.ArrayLike, truth_xyxy: npt.ArrayLike, *,
                    min_iou: float = 0.5) -> I64:
     """Pairs ``(K, 2)`` (estimated index, truth index) of a maximum-IoU assignment of image
     boxes, keeping pairs with IoU ≥ ``min_iou``."""
-    from scipy.optimize import linear_sum_assignment
+    from metrics.lsap import linear_sum_assignment
 
     iou = iou_matrix(estimated_xyxy, truth_xyxy)
     if iou.size == 0:

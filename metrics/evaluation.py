@@ -1,5 +1,8 @@
 """Score benchmark files: pair ground truth with predictions, evaluate each sequence and class,
 and combine sequences into the dataset row the way TrackEval does.
+
+Import-light: the MOTChallenge path loads only :mod:`metrics.mot` and the metric core; KITTI,
+detection scoring and the recording readers load in the functions that use them.
 """
 
 from __future__ import annotations
@@ -9,11 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from metrics.detection import DetectionFrame, evaluate_detections
 from metrics.errors import MetricsError
-from metrics.kitti import _ioa, kitti_similarity, load_kitti_sequence, read_kitti_labels
 from metrics.mot import load_mot_sequence
-from metrics.topics import recording_sequences
 from metrics.tracking import (
     SequenceData,
     TrackingResult,
@@ -171,6 +171,8 @@ def evaluate_benchmark(
         seqs = {k: evaluate_sequence(d, threshold=core_thr) for k, d in data.items()}
         out["pedestrian"] = ClassResult(sequences=seqs, combined=combine_results(seqs), data=data)
     elif fmt == "kitti":
+        from metrics.kitti import load_kitti_sequence
+
         for cls in classes or ("car", "pedestrian"):
             kdata = {
                 q.name: load_kitti_sequence(
@@ -201,6 +203,8 @@ def evaluate_recording_benchmark(
     per_class: bool = False,
 ) -> BenchmarkResult:
     """Each recording is a sequence; its ground truth and predictions are two of its topics."""
+    from metrics.topics import recording_sequences  # the recording readers: only here
+
     core_thr = 0.5 if similarity == "center" or threshold is None else threshold
     match_m = (2.0 if threshold is None else threshold) if similarity == "center" else 2.0
     names = [Path(p).stem or Path(p).name for p in paths]
@@ -242,6 +246,9 @@ def _kitti_detection_frames(
     match_m: float,
 ) -> list[DetectionFrame]:  # fmt: skip
     import numpy as np
+
+    from metrics.detection import DetectionFrame
+    from metrics.kitti import _ioa, kitti_similarity, read_kitti_labels
 
     frames: list[DetectionFrame] = []
     files: list[tuple[Path, Path]] = []
@@ -295,6 +302,8 @@ def evaluate_detection_benchmark(
     """Detection-level scores per scene (one per pair; a KITTI object ``label_2`` directory
     pair is one scene of many frames)."""
     import numpy as np
+
+    from metrics.detection import DetectionFrame, evaluate_detections
 
     match_m = (2.0 if threshold is None else threshold) if similarity == "center" else 2.0
     core_thr = 0.5 if similarity == "center" or threshold is None else threshold

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linear_sum_assignment
 
 from metrics.errors import FormatError, MetricsError
+from metrics.lsap import linear_sum_assignment
 from metrics.similarity import center_similarity, iou_2d, iou_3d, iou_bev
 from metrics.track_files import MAX_FRAMES, check_frames, check_nonempty, check_overlap, check_sizes
 from metrics.tracking import SequenceData, sequence_from_frames

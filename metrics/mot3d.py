@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linear_sum_assignment
 
 from metrics.errors import MetricsError
 from metrics.kitti import CLASS_IDS, KittiLabels, boxes_z_up, read_kitti_labels
+from metrics.lsap import linear_sum_assignment
 from metrics.similarity import iou_3d
 
 __all__ = [

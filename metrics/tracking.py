@@ -20,9 +20,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linear_sum_assignment
 
 from metrics.errors import MetricsError
+from metrics.lsap import linear_sum_assignment
 
 __all__ = [
     "HOTA_ALPHAS",
@@ -74,14 +74,20 @@ class SequenceData:
             if s.shape != (g.shape[0], p.shape[0]):
                 expected = (g.shape[0], p.shape[0])
                 raise MetricsError(f"frame {t}: similarity shape {s.shape}, expected {expected}")
-            if g.size and (g.min() < 0 or g.max() >= self.num_gt_ids):
-                raise MetricsError(f"frame {t}: gt id outside 0..{self.num_gt_ids - 1}")
-            if p.size and (p.min() < 0 or p.max() >= self.num_pred_ids):
-                raise MetricsError(f"frame {t}: predicted id outside 0..{self.num_pred_ids - 1}")
-            if np.unique(g).size != g.size:
-                raise MetricsError(f"frame {t}: a ground-truth id occurs twice")
-            if np.unique(p).size != p.size:
-                raise MetricsError(f"frame {t}: a predicted id occurs twice")
+        # The id checks on all frames at once; the first frame at fault is named, and within a
+        # frame the checks keep their order (gt range, predicted range, gt twice, predicted twice).
+        gt_out, gt_twice = _id_faults(self.gt_ids, self.num_gt_ids)
+        pr_out, pr_twice = _id_faults(self.pred_ids, self.num_pred_ids)
+        faults = [
+            (gt_out, f"gt id outside 0..{self.num_gt_ids - 1}"),
+            (pr_out, f"predicted id outside 0..{self.num_pred_ids - 1}"),
+            (gt_twice, "a ground-truth id occurs twice"),
+            (pr_twice, "a predicted id occurs twice"),
+        ]
+        first = min((f for f, _ in faults), default=n)
+        if first < n:
+            reason = next(r for f, r in faults if f == first)
+            raise MetricsError(f"frame {first}: {reason}")
 
     @property
     def num_frames(self) -> int:
@@ -118,6 +124,22 @@ class SequenceData:
             num_gt_ids=self.num_gt_ids,
             num_pred_ids=self.num_pred_ids,
         )
+
+
+def _id_faults(ids: tuple[I64, ...], num_ids: int) -> tuple[int, int]:
+    """The first frame with an id outside ``0..num_ids - 1`` and the first with an id twice
+    (``len(ids)`` where there is none)."""
+    n = len(ids)
+    counts = np.fromiter((a.shape[0] for a in ids), np.int64, n)
+    if not counts.any():
+        return n, n
+    flat = np.concatenate(ids)
+    frame = np.repeat(np.arange(n, dtype=np.int64), counts)
+    out = np.flatnonzero((flat < 0) | (flat >= num_ids))
+    order = np.lexsort((flat, frame))
+    f, v = frame[order], flat[order]
+    twice = np.flatnonzero((f[1:] == f[:-1]) & (v[1:] == v[:-1]))
+    return (int(frame[out[0]]) if out.size else n), (int(f[twice[0]]) if twice.size else n)
 
 
 def sequence_from_frames(

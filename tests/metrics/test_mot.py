@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from metrics.errors import FormatError
-from metrics.mot import load_mot_sequence, read_mot_file
+from metrics.mot import load_mot_sequence, mot15_layout, read_mot_file
 from metrics.synthetic import random_box_scenario
 from metrics.tracking import evaluate_sequence
 
@@ -180,3 +180,146 @@ def test_whitespace_separated_files(tmp_path: Path) -> None:
     table = read_mot_file(path)
     assert table.frame.tolist() == [1, 2]
     assert table.xywh[1].tolist() == [1.0, 0.0, 10.0, 10.0]
+
+
+# --- the whole-buffer reader against the line reader ------------------------------------------
+
+
+def _clean_lines(rng: np.random.Generator, n: int) -> list[str]:
+    return [
+        f"{t},{i},{x:.2f},{y:.3f},{w:.1f},{h:.1f},1,-1,-1,-1"
+        for t, i, x, y, w, h in zip(
+            rng.integers(1, 50, n), rng.integers(1, 9, n), *rng.uniform(0, 500, (2, n)),
+            *rng.uniform(1, 90, (2, n)), strict=True,
+        )
+    ]  # fmt: skip
+
+
+_DAMAGE = (
+    lambda s: s.replace(",", ", ", 3),
+    lambda s: s + ",",
+    lambda s: s.replace(",", ",,", 1),
+    lambda s: s.replace("1", "x", 1),
+    lambda s: s.rsplit(",", 1)[0],
+    lambda s: s.replace(",", " ").replace(".", ".", 1),
+    lambda s: s.replace(",", "\t"),
+    lambda s: "   ",
+    lambda s: "",
+    lambda s: s.replace(",-1", ",nan", 1),
+    lambda s: "nan," + s.split(",", 1)[1],
+    lambda s: "2.5," + s.split(",", 1)[1],
+    lambda s: s.split(",", 1)[0] + ",inf," + s.split(",", 2)[2],
+    lambda s: s.replace("1", "1_0", 1),
+    lambda s: s + "\r",
+    lambda s: s + "\x0c1,2,3,4,5,6",
+    lambda s: s.replace(".", "e", 1),
+    lambda s: " " + s + " ",
+    lambda s: "#" + s,
+    lambda s: s.replace(",", ";"),
+)
+
+
+def _outcome(func: Any) -> Any:
+    try:
+        return ("ok", *func())
+    except FormatError as err:
+        return ("error", str(err))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_whole_buffer_reader_equals_the_line_reader(tmp_path: Path, seed: int) -> None:
+    from metrics.mot import _rows_at_once, _rows_by_line
+
+    rng = np.random.default_rng(seed)
+    lines = _clean_lines(rng, 30)
+    path = tmp_path / "gt.txt"
+    clean = "\n".join(lines) + "\n"
+    assert _rows_at_once(path, clean, 7) is not None  # the fast path takes ordinary files
+    for _ in range(int(rng.integers(0, 3))):
+        k = int(rng.integers(0, len(lines)))
+        lines[k] = _DAMAGE[int(rng.integers(0, len(_DAMAGE)))](lines[k])
+    text = ("\r\n" if seed % 5 == 0 else "\n").join(lines) + ("\n" if seed % 3 else "")
+    text = text.replace("\r\n", "\n")  # read_text's universal newlines
+    min_columns = 6 + seed % 2
+    fast = _outcome(lambda: _rows_at_once(path, text, min_columns) or _rows_by_line(
+        path, text, min_columns))
+    slow = _outcome(lambda: _rows_by_line(path, text, min_columns))
+    assert fast[0] == slow[0], (fast, slow)
+    if fast[0] == "ok":
+        np.testing.assert_array_equal(fast[1], slow[1])
+        np.testing.assert_array_equal(fast[2], slow[2])
+        assert fast[3] == slow[3]
+    else:
+        assert fast[1] == slow[1]
+
+
+# --- MOTChallenge 2015 ground truth --------------------------------------------------------------
+
+
+def _write_mot15(tmp_path: Path, seed: int, *, integer_world: bool = False) -> tuple[Path, Path]:
+    """A 2D MOT 2015 pair: ground truth with world x, y, z in columns 8-10 (-1 where unknown),
+    some zero-marked boxes; results with -1 there."""
+    rng = np.random.default_rng(seed)
+    sc = random_box_scenario(
+        rng, num_frames=35, num_tracks=10, image_wh=(320.0, 240.0), miss_rate=0.2
+    )
+    gt_lines, pr_lines = [], []
+    for t, (gi, gb, pi, pb) in enumerate(
+        zip(sc.gt_ids, sc.gt_xywh, sc.pred_ids, sc.pred_xywh, strict=True)
+    ):
+        for i, b in zip(gi, gb, strict=True):
+            mark = 0 if (i * 5 + t) % 13 == 0 else 1
+            wx, wy = (b[0] / 10, b[1] / 10) if i % 4 else (-1.0, -1.0)
+            world = (f"{round(wx)},{round(wy)},0" if integer_world
+                     else f"{wx:.3f},{wy:.3f},0")
+            gt_lines.append(
+                f"{t + 1},{i},{b[0]:.2f},{b[1]:.2f},{b[2]:.2f},{b[3]:.2f},{mark},{world}"
+            )
+        for i, b in zip(pi, pb, strict=True):
+            pr_lines.append(f"{t + 1},{i},{b[0]:.3f},{b[1]:.3f},{b[2]:.3f},{b[3]:.3f},1,-1,-1,-1")
+    folder = tmp_path / "PETS09-S2L1" / "gt"
+    folder.mkdir(parents=True)
+    gt = folder / "gt.txt"
+    gt.write_text("\n".join(gt_lines) + "\n")
+    pred = tmp_path / "pred.txt"
+    pred.write_text("\n".join(pr_lines) + "\n")
+    return gt, pred
+
+
+@pytest.mark.parametrize(("seed", "integer_world"), [(5, False), (6, False), (7, True)])
+def test_mot15_world_coordinates_equal_trackeval(
+    tmp_path: Path, seed: int, integer_world: bool
+) -> None:
+    gt, pred = _write_mot15(tmp_path, seed, integer_world=integer_world)
+    table = read_mot_file(gt)
+    assert mot15_layout(table) is not None
+    te = _trackeval_mot(tmp_path, gt, pred, benchmark="MOT15", seq_length=35)
+    for benchmark in ("auto", "MOT15"):
+        seq = load_mot_sequence(gt, pred, benchmark=benchmark, seq_length=35)  # type: ignore[arg-type]
+        _assert_matches_trackeval(evaluate_sequence(seq), te)
+    # Zero-marked boxes are gone, nothing else (no class column, no distractors in MOT15).
+    kept = int(np.count_nonzero(table.conf != 0))
+    assert seq.num_gt_dets == kept < table.frame.size
+
+
+@pytest.mark.parametrize("benchmark", ["MOT16", "MOT17", "MOT20"])
+def test_mot15_file_under_another_benchmark_names_the_flag(
+    tmp_path: Path, benchmark: str
+) -> None:
+    gt, pred = _write_mot15(tmp_path, 5)
+    with pytest.raises(FormatError, match="--benchmark MOT15") as info:
+        load_mot_sequence(gt, pred, benchmark=benchmark)  # type: ignore[arg-type]
+    assert "looks like MOTChallenge 2015" in str(info.value)
+    assert "column 8 holds" in str(info.value)
+
+
+def test_ambiguous_class_column_names_the_flag(tmp_path: Path) -> None:
+    # Nine columns with whole numbers in column 8: MOT17 layout with a bad class, or MOT15?
+    gt = tmp_path / "gt.txt"
+    gt.write_text("1,1,0,0,10,20,1,1,1\n1,2,50,0,10,20,1,16,1\n")
+    pred = tmp_path / "pred.txt"
+    pred.write_text("1,5,0,0,10,20,1,-1,-1,-1\n")
+    with pytest.raises(FormatError, match=r"gt.txt:2: invalid class 16 .*--benchmark MOT15"):
+        load_mot_sequence(gt, pred)
+    r = evaluate_sequence(load_mot_sequence(gt, pred, benchmark="MOT15"))
+    assert (r.clear.tp, r.clear.fp, r.clear.fn) == (1, 0, 1)

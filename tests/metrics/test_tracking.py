@@ -216,6 +216,34 @@ def test_sequence_validation() -> None:
         sequence_from_frames(gt_ids=[[1, 1]], pred_ids=[[2]], similarity=[np.zeros((2, 1))])
 
 
+@pytest.mark.parametrize(
+    ("gt", "pred", "message"),
+    [
+        # The first frame at fault is named, whichever check finds it (ids 0..1 valid).
+        ([[0], [0, 0], [5]], [[0], [0], [0]], "frame 1: a ground-truth id occurs twice"),
+        ([[0], [0], [5]], [[0], [0, 0], [0]], "frame 1: a predicted id occurs twice"),
+        ([[0], [0], [-1]], [[0], [0], [0, 0]], "frame 2: gt id outside 0..1"),
+        # Within one frame: gt range, predicted range, gt twice, predicted twice.
+        ([[0, 0]], [[3]], "frame 0: predicted id outside 0..1"),
+        ([[0, 0]], [[0, 0]], "frame 0: a ground-truth id occurs twice"),
+        # An id out of range in one frame is not mistaken for a repeat in the one before.
+        ([[1], [-1]], [[0], [0]], "frame 1: gt id outside 0..1"),
+    ],
+)
+def test_sequence_validation_names_the_first_frame(
+    gt: list[list[int]], pred: list[list[int]], message: str
+) -> None:
+    with pytest.raises(MetricsError) as info:
+        SequenceData(
+            gt_ids=tuple(np.array(g, dtype=np.int64) for g in gt),
+            pred_ids=tuple(np.array(p, dtype=np.int64) for p in pred),
+            similarity=tuple(np.zeros((len(g), len(p))) for g, p in zip(gt, pred, strict=True)),
+            num_gt_ids=2,
+            num_pred_ids=2,
+        )
+    assert str(info.value) == message
+
+
 def _motmetrics_acc(seq: SequenceData) -> Any:
     mm = pytest.importorskip("motmetrics")
     acc = mm.MOTAccumulator(auto_id=True)
