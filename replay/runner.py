@@ -32,6 +32,7 @@ from replay.config import PipelineConfig
 from replay.errors import FusionReplayError, ReplayError
 from replay.module import Module, ModuleFrame
 from replay.products import Scalars
+from replay.progress import show_bar
 from replay.sources import Message, Recording, open_recording
 from replay.sync import Frame, Scheduler, SyncStats
 from replay.tf import TransformBuffer
@@ -275,7 +276,7 @@ class Runner:
         started = time.perf_counter()
         count = 0
         bar = None
-        if progress:
+        if show_bar(progress):
             from tqdm import tqdm
 
             total = self.recording.topic(self.config.stream(self.config.driver).topic).count

@@ -15,6 +15,7 @@ from fusion.errors import ModelError
 from fusion.scan_nn.config import DERIVED, NNConfig, context_sensors
 from fusion.scan_nn.features import BeamDataset, make_features, target_from_truth
 from fusion.scan_nn.network import TrainedModel, build_model
+from replay.progress import show_bar
 
 __all__ = ["train"]
 
@@ -74,7 +75,8 @@ def train(
         loss_fn = torch.nn.MSELoss()
         history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
         best: tuple[float, dict[str, Any]] | None = None
-        bar = tqdm(range(config.epochs), desc="train scan-nn", unit="epoch", disable=not progress)
+        bar = tqdm(range(config.epochs), desc="train scan-nn", unit="epoch",
+                   disable=not show_bar(progress))
         for _epoch in bar:
             model.train()
             perm = torch.randperm(x_tr.shape[0], generator=gen)

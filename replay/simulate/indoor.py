@@ -70,6 +70,7 @@ import numpy as np
 import numpy.typing as npt
 
 from replay.errors import RecordingError
+from replay.progress import show_bar
 from replay.simulate.errors import SimulationError
 
 __all__ = [
@@ -1179,7 +1180,7 @@ def simulate_indoor(
         fmt: ``mcap`` (ROS2 Humble CDR) or ``bag`` (ROS1 Noetic, lz4 chunks).
         map_out: prefix of the map_server PGM/YAML; default ``<out without suffix>_map``.
         overwrite: replace existing files.
-        progress: show a tqdm progress bar (simulated seconds).
+        progress: show a tqdm progress bar (simulated seconds) when stderr is a terminal.
     """
     from replay.sources.writer import McapWriter, Ros1BagWriter
 
@@ -1213,7 +1214,7 @@ def simulate_indoor(
     bar = tqdm(
         total=round(duration_s, 1),
         unit="sim s",
-        disable=not progress,
+        disable=not show_bar(progress),
         leave=False,
         desc=f"indoor {layout}",
     )
