@@ -24,6 +24,8 @@ if TYPE_CHECKING:
 __all__ = ["NumpyMLP", "TrainedModel", "build_model", "training_recordings"]
 
 F32 = npt.NDArray[np.float32]
+_ONE_THREAD_ROWS = 16_384
+"""Batches up to this many beams run on one torch thread (see :meth:`TrainedModel.predict`)."""
 
 
 def build_model(config: NNConfig, seed: int | None = None) -> torch.nn.Module:
@@ -97,8 +99,18 @@ class TrainedModel:
 
         x = make_features(self.config, inputs if inputs is not None else BeamInputs.of(**arrays))
         self.model.eval()
-        with torch.inference_mode():
-            y = self.forward_normalised(torch.from_numpy(x.reshape(-1, x.shape[-1])))
+        rows = x.reshape(-1, x.shape[-1])
+        # A scan's beams are a few hundred rows: one thread. torch's default (one per core) makes
+        # them wait on each other, 0.08 ms becoming 15 ms of CPU a call on a busy 2-core machine.
+        threads = torch.get_num_threads()
+        if rows.shape[0] <= _ONE_THREAD_ROWS and threads != 1:
+            torch.set_num_threads(1)
+        try:
+            with torch.inference_mode():
+                y = self.forward_normalised(torch.from_numpy(rows))
+        finally:
+            if torch.get_num_threads() != threads:
+                torch.set_num_threads(threads)
         out: F32 = np.clip(y.numpy(), 0.0, 1.0) * np.float32(self.config.range_max_m)
         return out.reshape(x.shape[:-1]).astype(np.float32)
 

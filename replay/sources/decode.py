@@ -19,7 +19,7 @@ from replay.errors import RecordingError, brief
 from replay.sources.base import Channel
 from replay.sources.ros1_backend import normalize_ros1_type
 from replay.sources.typestores import VISION_MSGS_ROS2, ros1_typestore, ros2_typestore
-from replay.sources.views import HOT_TYPES, Buffer, parser_for
+from replay.sources.views import HOT_TYPES, LAZY_TYPES, Buffer, parser_for
 
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
@@ -51,6 +51,10 @@ def _header_stamp(data: Any) -> int | None:
 def _view_stamp(data: Any) -> int | None:
     stamp = data.header.stamp
     return stamp.sec * 1_000_000_000 + stamp.nanosec  # type: ignore[no-any-return]
+
+
+def _lazy_stamp(data: Any) -> int | None:
+    return data.stamp_ns  # type: ignore[no-any-return]
 
 
 def _json_stamp(data: Any) -> int | None:
@@ -239,7 +243,8 @@ class DecoderFactory:
         if msgtype in HOT_TYPES:
             parse = parser_for(msgtype, fielddefs, ros1=ros1)
             if parse is not None:
-                view_stamp = _view_stamp if has_header else None
+                view_stamp = (_lazy_stamp if msgtype in LAZY_TYPES else _view_stamp) if (
+                    has_header) else None
                 return ChannelDecoder(channel.topic, msgtype, parse, view_stamp, True)
 
         primary = store.deserialize_ros1 if ros1 else store.deserialize_cdr

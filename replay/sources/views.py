@@ -22,6 +22,7 @@ import numpy.typing as npt
 from replay.sources.typestores import ros1_typestore, ros2_typestore
 
 __all__ = [
+    "LAZY_TYPES",
     "CompressedImageView",
     "Detection2DArrayView",
     "Detection3DArrayView",
@@ -105,22 +106,138 @@ class TransformStampedView(NamedTuple):
     transform: TransformView
 
 
-class LaserScanView(NamedTuple):
-    header: HeaderView
-    angle_min: float
-    angle_max: float
-    angle_increment: float
-    time_increment: float
-    scan_time: float
-    range_min: float
-    range_max: float
-    ranges: F32
-    intensities: F32
+class LaserScanView:
+    """``sensor_msgs/LaserScan`` over the message bytes, decoded as it is read.
+
+    Building one reads only the stamp, the frame id and the two array lengths, and checks that
+    the message holds them (a damaged message still fails where it is decoded); ``header``,
+    the seven scalars (``angle_min`` … ``range_max``, one struct call for all on first use) and
+    ``ranges`` / ``intensities`` (read-only float32 views on the bytes) are made on first access.
+    """
+
+    __slots__ = (
+        "_at",
+        "_be",
+        "_buf",
+        "_fixed",
+        "_frame",
+        "_header",
+        "_intensities",
+        "_m",
+        "_n",
+        "_nsec",
+        "_ranges",
+        "_sec",
+        "_seq",
+    )  # fmt: skip
+
+    _fields = ("header", "angle_min", "angle_max", "angle_increment", "time_increment",
+               "scan_time", "range_min", "range_max", "ranges", "intensities")
+    """The ROS field names, in order (as a NamedTuple view has them)."""
+
+    _buf: Buffer
+    _be: bool
+    _at: int
+    """Offset of the fixed block (seven float32 and the ranges' length)."""
+    _n: int
+    _m: int
+    _sec: int
+    _nsec: int
+    _frame: str
+    _seq: int | None
+    _header: HeaderView
+    _fixed: tuple[float, ...]
+    _ranges: F32
+    _intensities: F32
+
+    @property
+    def header(self) -> HeaderView:
+        try:
+            return self._header
+        except AttributeError:
+            self._header = _tnew(HeaderView, (_tnew(TimeView, (self._sec, self._nsec)),
+                                              self._frame, self._seq))
+            return self._header
+
+    @property
+    def stamp_ns(self) -> int:
+        """The header stamp in ns (no header object made)."""
+        return self._sec * 1_000_000_000 + self._nsec
+
+    def _scalars(self) -> tuple[float, ...]:
+        try:
+            return self._fixed
+        except AttributeError:
+            self._fixed = (_SCAN_FIXED_BE if self._be else _SCAN_FIXED).unpack_from(
+                self._buf, self._at)[:7]
+            return self._fixed
+
+    @property
+    def angle_min(self) -> float:
+        return self._scalars()[0]
+
+    @property
+    def angle_max(self) -> float:
+        return self._scalars()[1]
+
+    @property
+    def angle_increment(self) -> float:
+        return self._scalars()[2]
+
+    @property
+    def time_increment(self) -> float:
+        return self._scalars()[3]
+
+    @property
+    def scan_time(self) -> float:
+        return self._scalars()[4]
+
+    @property
+    def range_min(self) -> float:
+        return self._scalars()[5]
+
+    @property
+    def range_max(self) -> float:
+        return self._scalars()[6]
+
+    @property
+    def ranges(self) -> F32:
+        try:
+            return self._ranges
+        except AttributeError:
+            self._ranges = np.frombuffer(self._buf, _F4BE if self._be else _F4LE, self._n,
+                                         self._at + 32)
+            return self._ranges
+
+    @property
+    def intensities(self) -> F32:
+        try:
+            return self._intensities
+        except AttributeError:
+            self._intensities = np.frombuffer(self._buf, _F4BE if self._be else _F4LE, self._m,
+                                              self._at + 36 + 4 * self._n)
+            return self._intensities
 
     def angles(self) -> F64:
         """Beam angles in the scan frame, ``(N,) float64`` radians."""
-        n = self.ranges.shape[0]
-        return self.angle_min + self.angle_increment * np.arange(n, dtype=np.float64)
+        return self.angle_min + self.angle_increment * np.arange(self._n, dtype=np.float64)
+
+    def __repr__(self) -> str:
+        return (f"LaserScanView(header={self.header!r}, angle_min={self.angle_min!r}, "
+                f"angle_increment={self.angle_increment!r}, beams={self._n})")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # The bytes travel (a memoryview of a chunk does not pickle); the copy is a view again.
+        return (_scan_from_state, (bytes(self._buf), self._be, self._at, self._n, self._m,
+                                   self._sec, self._nsec, self._frame, self._seq))
+
+
+def _scan_from_state(buf: Buffer, be: bool, at: int, n: int, m: int, sec: int, nsec: int,
+                     frame: str, seq: int | None) -> LaserScanView:
+    scan = _onew(LaserScanView)
+    scan._buf, scan._be, scan._at, scan._n, scan._m = buf, be, at, n, m
+    scan._sec, scan._nsec, scan._frame, scan._seq = sec, nsec, frame, seq
+    return scan
 
 
 class RangeView(NamedTuple):
@@ -414,10 +531,14 @@ _DTYPES = {
     for code in ("f4", "f8", "u1", "i1", "u2", "i2", "u4", "i4", "u8", "i8")
 }
 _F4LE = _DTYPES["<f4"]
+_F4BE = _DTYPES[">f4"]
+_U32_BE = struct.Struct(">I")
+_onew = object.__new__
 _tnew = tuple.__new__
 _CDR_HEAD = struct.Struct("<iII")
 _ROS1_HEAD = struct.Struct("<IiII")
 _SCAN_FIXED = struct.Struct("<7fI")
+_SCAN_FIXED_BE = struct.Struct(">7fI")
 
 
 def _cdr_le_header(buf: Buffer) -> tuple[HeaderView, int]:
@@ -429,45 +550,41 @@ def _cdr_le_header(buf: Buffer) -> tuple[HeaderView, int]:
 
 
 def _laserscan(buf: Buffer, cdr: bool) -> LaserScanView:
+    """The lazy scan view; the stamp, frame id and array lengths are read and checked here, so
+    a damaged message fails where it is decoded, as every other view does."""
+    size = len(buf)
     if cdr and buf[1] == 1:
-        # The common case, little-endian CDR: one struct call per block, one array for both
-        # sequences (CDR aligns them to 4 bytes, so both are slices of one float32 view).
-        header, pos = _cdr_le_header(buf)
-        a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, n_ranges = (
-            _SCAN_FIXED.unpack_from(buf, pos)
-        )
-        pos = (pos + 32) // 4
-        floats = np.frombuffer(buf, _F4LE, len(buf) // 4)
-        ranges = floats[pos : pos + n_ranges]
-        pos += n_ranges
-        (n_int,) = _U32_LE.unpack_from(buf, pos * 4)
-        intensities = floats[pos + 1 : pos + 1 + n_int]
-        return _tnew(LaserScanView, (
-            header, a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, ranges, intensities,
-        ))
-    if not cdr:
-        seq, sec, nanosec, n = _ROS1_HEAD.unpack_from(buf, 0)
+        # The common case, little-endian CDR.
+        sec, nsec, n = _CDR_HEAD.unpack_from(buf, 4)
         pos = 16 + n
-        frame_id = bytes(buf[16:pos]).decode()
-        a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, n_ranges = (
-            _SCAN_FIXED.unpack_from(buf, pos)
-        )
-        pos += 32
-        ranges = np.frombuffer(buf, _F4LE, n_ranges, pos)
-        pos += 4 * n_ranges
-        (n_int,) = _U32_LE.unpack_from(buf, pos)
-        intensities = np.frombuffer(buf, _F4LE, n_int, pos + 4)
-        return _tnew(LaserScanView, (
-            _tnew(HeaderView, (_tnew(TimeView, (sec, nanosec)), frame_id, seq)),
-            a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max, ranges, intensities,
-        ))
-    c = _Cursor(buf, cdr=cdr)
-    header = c.header()
-    a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max = c.unpack("7f", 28, 4)
-    return _LaserScan(
-        header, a_min, a_max, a_inc, t_inc, scan_time, r_min, r_max,
-        c.sequence("f4"), c.sequence("f4"),
-    )
+        if pos > size:
+            raise ValueError(f"frame_id of {n} bytes runs past the message ({size} bytes)")
+        frame = bytes(buf[16 : pos - 1]).decode() if n else ""
+        at = pos + -pos % 4
+        be, seq = False, None
+    elif not cdr:
+        seq, sec, nsec, n = _ROS1_HEAD.unpack_from(buf, 0)
+        at = 16 + n
+        if at > size:
+            raise ValueError(f"frame_id of {n} bytes runs past the message ({size} bytes)")
+        frame = bytes(buf[16:at]).decode()
+        be = False
+    else:
+        c = _Cursor(buf, cdr=cdr)
+        head = c.header()
+        sec, nsec, frame, seq = head.stamp.sec, head.stamp.nanosec, head.frame_id, None
+        c.align(4)
+        at, be = c.pos, c.order == ">"
+    (n_ranges,) = (_U32_BE if be else _U32_LE).unpack_from(buf, at + 28)
+    end = at + 32 + 4 * n_ranges
+    (n_int,) = (_U32_BE if be else _U32_LE).unpack_from(buf, end)
+    if end + 4 + 4 * n_int > size:
+        raise ValueError(f"{n_ranges} ranges and {n_int} intensities run past the message "
+                         f"({size} bytes)")
+    scan = _onew(LaserScanView)
+    scan._buf, scan._be, scan._at, scan._n, scan._m = buf, be, at, n_ranges, n_int
+    scan._sec, scan._nsec, scan._frame, scan._seq = sec, nsec, frame, seq
+    return scan
 
 
 def _range(buf: Buffer, cdr: bool) -> RangeView:
@@ -601,7 +718,6 @@ _Time = _maker(TimeView)
 _Header = _maker(HeaderView)
 _Vector3 = _maker(Vector3View)
 _Quaternion = _maker(QuaternionView)
-_LaserScan = _maker(LaserScanView)
 _Range = _maker(RangeView)
 _PointField = _maker(PointFieldView)
 _PointCloud2 = _maker(PointCloud2View)
@@ -673,6 +789,8 @@ _PARSERS: dict[str, Callable[[Buffer, bool], Any]] = {
 }
 
 HOT_TYPES = frozenset(_PARSERS)
+LAZY_TYPES = frozenset({"sensor_msgs/msg/LaserScan"})
+"""Views that decode on access and carry ``stamp_ns`` (the header is made only when read)."""
 
 
 def _layout(fielddefs: dict[str, Any], msgtype: str) -> Any:

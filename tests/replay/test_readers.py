@@ -6,6 +6,7 @@ import json
 import math
 import shutil
 import sqlite3
+import struct
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -45,7 +46,7 @@ def same(ours: Any, ref: Any, where: str = "") -> None:
         for i, (a, b) in enumerate(zip(ours, ref, strict=True)):
             same(a, b, f"{where}[{i}]")
         return
-    fields = getattr(type(ref), "__dataclass_fields__", None)
+    fields = getattr(type(ref), "__dataclass_fields__", None) or getattr(ref, "_fields", None)
     if fields is not None:
         for name in fields:
             if name == "__msgtype__" or name.isupper():
@@ -621,3 +622,34 @@ def test_unindexed_out_of_order_mcap_is_read_in_time_order(tmp_path: Path, chunk
                                                                if t == 5]
     assert only_a == [k for k, t in sorted(enumerate(times), key=lambda kt: kt[1])
                       if k % 2 and 2 <= t < 8]
+
+
+@pytest.mark.parametrize("encoding", ["cdr-le", "cdr-be", "ros1"])
+def test_scan_view_decodes_on_access_checks_bounds_and_pickles(encoding: str) -> None:
+    import pickle
+
+    from replay.sources.typestores import ros1_typestore, ros2_typestore
+    from replay.sources.views import parser_for
+
+    ros1 = encoding == "ros1"
+    store = ros1_typestore() if ros1 else ros2_typestore()
+    msgtype = "sensor_msgs/msg/LaserScan"
+    ref = _scan(store, 7)
+    ref.intensities = np.arange(360, dtype=np.float32)
+    raw = bytes(store.serialize_ros1(ref, msgtype) if ros1 else
+                store.serialize_cdr(ref, msgtype, little_endian=encoding == "cdr-le"))
+    parse = parser_for(msgtype, store.fielddefs, ros1=ros1)
+    assert parse is not None
+    view = parse(memoryview(raw))
+    assert isinstance(view, LaserScanView)
+    assert view.stamp_ns == 100 * 10**9 + 700_000_000
+    assert not hasattr(view, "_ranges") and not hasattr(view, "_header")  # nothing made yet
+    same(view, ref, encoding)
+    assert view.ranges is view.ranges and not view.ranges.flags.writeable
+    np.testing.assert_array_equal(view.angles(), 0.015625 * np.arange(360))
+    copy = pickle.loads(pickle.dumps(view))
+    same(copy, ref, f"{encoding} pickled")
+    # A message cut short fails where it is decoded, not where a field is read later.
+    for cut in (len(raw) - 4, len(raw) - 4 * 360 - 8, 18):
+        with pytest.raises((ValueError, struct.error)):
+            parse(memoryview(raw[:cut]))
