@@ -145,19 +145,18 @@ class LaserScanView:
     _nsec: int
     _frame: str
     _seq: int | None
-    _header: HeaderView
-    _fixed: tuple[float, ...]
-    _ranges: F32
-    _intensities: F32
+    _header: HeaderView | None
+    _fixed: tuple[float, ...] | None
+    _ranges: F32 | None
+    _intensities: F32 | None
 
     @property
     def header(self) -> HeaderView:
-        try:
-            return self._header
-        except AttributeError:
-            self._header = _tnew(HeaderView, (_tnew(TimeView, (self._sec, self._nsec)),
-                                              self._frame, self._seq))
-            return self._header
+        header = self._header
+        if header is None:
+            header = self._header = _tnew(HeaderView, (_tnew(TimeView, (self._sec, self._nsec)),
+                                                       self._frame, self._seq))
+        return header
 
     @property
     def stamp_ns(self) -> int:
@@ -165,12 +164,11 @@ class LaserScanView:
         return self._sec * 1_000_000_000 + self._nsec
 
     def _scalars(self) -> tuple[float, ...]:
-        try:
-            return self._fixed
-        except AttributeError:
-            self._fixed = (_SCAN_FIXED_BE if self._be else _SCAN_FIXED).unpack_from(
+        fixed = self._fixed
+        if fixed is None:
+            fixed = self._fixed = (_SCAN_FIXED_BE if self._be else _SCAN_FIXED).unpack_from(
                 self._buf, self._at)[:7]
-            return self._fixed
+        return fixed
 
     @property
     def angle_min(self) -> float:
@@ -202,21 +200,19 @@ class LaserScanView:
 
     @property
     def ranges(self) -> F32:
-        try:
-            return self._ranges
-        except AttributeError:
-            self._ranges = np.frombuffer(self._buf, _F4BE if self._be else _F4LE, self._n,
-                                         self._at + 32)
-            return self._ranges
+        ranges = self._ranges
+        if ranges is None:
+            ranges = self._ranges = np.frombuffer(self._buf, _F4BE if self._be else _F4LE,
+                                                  self._n, self._at + 32)
+        return ranges
 
     @property
     def intensities(self) -> F32:
-        try:
-            return self._intensities
-        except AttributeError:
-            self._intensities = np.frombuffer(self._buf, _F4BE if self._be else _F4LE, self._m,
-                                              self._at + 36 + 4 * self._n)
-            return self._intensities
+        values = self._intensities
+        if values is None:
+            values = self._intensities = np.frombuffer(
+                self._buf, _F4BE if self._be else _F4LE, self._m, self._at + 36 + 4 * self._n)
+        return values
 
     def angles(self) -> F64:
         """Beam angles in the scan frame, ``(N,) float64`` radians."""
@@ -237,6 +233,7 @@ def _scan_from_state(buf: Buffer, be: bool, at: int, n: int, m: int, sec: int, n
     scan = _onew(LaserScanView)
     scan._buf, scan._be, scan._at, scan._n, scan._m = buf, be, at, n, m
     scan._sec, scan._nsec, scan._frame, scan._seq = sec, nsec, frame, seq
+    scan._header = scan._fixed = scan._ranges = scan._intensities = None
     return scan
 
 
@@ -584,7 +581,16 @@ def _laserscan(buf: Buffer, cdr: bool) -> LaserScanView:
     scan = _onew(LaserScanView)
     scan._buf, scan._be, scan._at, scan._n, scan._m = buf, be, at, n_ranges, n_int
     scan._sec, scan._nsec, scan._frame, scan._seq = sec, nsec, frame, seq
+    scan._header = scan._fixed = scan._ranges = scan._intensities = None
     return scan
+
+
+def _laserscan_cdr(buf: Buffer) -> LaserScanView:
+    return _laserscan(buf, True)
+
+
+def _laserscan_ros1(buf: Buffer) -> LaserScanView:
+    return _laserscan(buf, False)
 
 
 def _range(buf: Buffer, cdr: bool) -> RangeView:
@@ -829,5 +835,7 @@ def parser_for(
     expected = _layout(reference, ref_type)
     if expected is None or _layout(fielddefs, msgtype) != expected:
         return None
+    if parse is _laserscan:
+        return _laserscan_ros1 if ros1 else _laserscan_cdr  # one call less a message
     cdr = not ros1
     return lambda buf: parse(buf, cdr)

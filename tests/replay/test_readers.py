@@ -643,7 +643,7 @@ def test_scan_view_decodes_on_access_checks_bounds_and_pickles(encoding: str) ->
     view = parse(memoryview(raw))
     assert isinstance(view, LaserScanView)
     assert view.stamp_ns == 100 * 10**9 + 700_000_000
-    assert not hasattr(view, "_ranges") and not hasattr(view, "_header")  # nothing made yet
+    assert view._ranges is None and view._header is None  # nothing made yet
     same(view, ref, encoding)
     assert view.ranges is view.ranges and not view.ranges.flags.writeable
     np.testing.assert_array_equal(view.angles(), 0.015625 * np.arange(360))
