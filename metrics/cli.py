@@ -202,7 +202,10 @@ def _render(
 @click.option("--classes", default=None, help="Comma-separated classes (KITTI: car,pedestrian).")
 @click.option(
     "--benchmark", "mot_benchmark", type=click.Choice(["auto", "MOT15", "MOT16", "MOT17", "MOT20"]),
-    default="auto", show_default=True, help="MOTChallenge preprocessing rules.",
+    default="auto", show_default=True,
+    help="MOTChallenge preprocessing rules (TrackEval's). auto: MOT15 for 2015-layout ground "
+    "truth (no class column, or world x, y, z in columns 8-10), MOT20 for a path naming it, "
+    "else MOT17.",
 )  # fmt: skip
 @click.option(
     "--json", "as_json", is_flag=True, help="Print the numbers as JSON (fractions 0..1, counts)."

@@ -323,3 +323,17 @@ def test_ambiguous_class_column_names_the_flag(tmp_path: Path) -> None:
         load_mot_sequence(gt, pred)
     r = evaluate_sequence(load_mot_sequence(gt, pred, benchmark="MOT15"))
     assert (r.clear.tp, r.clear.fp, r.clear.fn) == (1, 0, 1)
+
+
+def test_cli_mot15_file_as_mot17_exits_2_naming_the_flag(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from replay.cli import main
+
+    gt, pred = _write_mot15(tmp_path, 5)
+    args = ["metrics", "track", "--gt", str(gt), "--pred", str(pred), "--json"]
+    assert main([*args, "--benchmark", "MOT17"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--benchmark MOT15" in err
+    assert main(args) == 0  # auto: read as MOT15
+    assert '"HOTA"' in capsys.readouterr().out
