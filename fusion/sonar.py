@@ -97,7 +97,7 @@ class SonarFilter:
         self.params = params if params is not None else SonarFilterParams()
         self.params.validate()
         self._window: deque[tuple[int, float]] = deque(maxlen=self.params.window)
-        self._kf: Any = None
+        self._kf: _Kalman1D | None = None
 
     def reset(self) -> None:
         self._window.clear()
@@ -142,26 +142,35 @@ class SonarFilter:
             return math.inf
         if sample is None:
             # Nothing new was measured: report the current estimate without another update.
-            return float(self._kf.x[0, 0]) if self._kf is not None else median
+            return self._kf.x if self._kf is not None else median
         return self._kalman(median)
 
     def _kalman(self, z_m: float) -> float:
         if self._kf is None:
-            from filterpy.kalman import KalmanFilter
-
-            kf = KalmanFilter(dim_x=1, dim_z=1)
-            kf.F = np.array([[1.0]])
-            kf.H = np.array([[1.0]])
-            kf.B = None
-            kf.Q = np.array([[self.params.q]])
-            kf.R = np.array([[self.params.r]])
-            kf.P = np.array([[self.params.p0]])
-            kf.x = np.array([[z_m]])
-            self._kf = kf
+            self._kf = _Kalman1D(x=z_m, p=self.params.p0, q=self.params.q, r=self.params.r)
             return z_m
-        self._kf.predict()
-        self._kf.update(np.array([[z_m]]))
-        return float(self._kf.x[0, 0])
+        return self._kf.step(z_m)
+
+
+class _Kalman1D:
+    """filterpy's ``KalmanFilter(dim_x=1, dim_z=1)`` with F = H = 1 (predict, then the Joseph
+    form update), in scalars: the same operations in the same order, so the same floats
+    (``tests/fusion/test_sonar.py`` checks it against filterpy), without importing filterpy
+    (its package import pulls scipy.stats and matplotlib: seconds of a demo run)."""
+
+    __slots__ = ("p", "q", "r", "x")
+
+    def __init__(self, *, x: float, p: float, q: float, r: float) -> None:
+        self.x, self.p, self.q, self.r = x, p, q, r
+
+    def step(self, z: float) -> float:
+        p = self.p + self.q  # predict: x = F x, P = F P F' + Q
+        s = p + self.r  # S = H P H' + R
+        k = p * (1.0 / s)  # K = P H' S^-1 (filterpy inverts S)
+        self.x = self.x + k * (z - self.x)
+        i_kh = 1.0 - k
+        self.p = i_kh * p * i_kh + k * self.r * k
+        return self.x
 
 
 class SonarFilterModule:

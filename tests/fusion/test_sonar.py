@@ -150,3 +150,23 @@ def test_combine_beams() -> None:
     b = np.array([0.5, 2.0, np.nan, np.nan])
     out = combine_beams([a, b])
     assert out[0] == 0.5 and out[1] == 2.0 and out[2] == np.inf and np.isnan(out[3])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_scalar_kalman_is_filterpys_bit_for_bit(seed: int) -> None:
+    from filterpy.kalman import KalmanFilter
+
+    from fusion.sonar import _Kalman1D
+
+    rng = np.random.default_rng(seed)
+    q, r, p0 = rng.uniform(0.01, 1.0, 3)
+    z = rng.uniform(0.02, 4.0, 300)
+    kf = KalmanFilter(dim_x=1, dim_z=1)
+    kf.F, kf.H, kf.Q, kf.R = np.eye(1), np.eye(1), np.array([[q]]), np.array([[r]])
+    kf.P, kf.x = np.array([[p0]]), np.array([[z[0]]])
+    ours = _Kalman1D(x=float(z[0]), p=float(p0), q=float(q), r=float(r))
+    for value in z[1:]:
+        kf.predict()
+        kf.update(np.array([[value]]))
+        assert ours.step(float(value)) == float(kf.x[0, 0])
+        assert ours.p == float(kf.P[0, 0])
