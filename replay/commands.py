@@ -14,12 +14,16 @@ from typing import Any
 
 import click
 
+from replay.clocks import DEFAULT_STAMP_TOLERANCE_S
 from replay.config import load_pipeline
 from replay.runner import run_pipeline_cli
 from replay.sources import Recording, open_recording
+from replay.tf_links import parse_attach
 from replay.viewing import view_recording, wait_for_ctrl_c
 
 __all__ = ["info", "info_dict", "run", "view"]
+
+TIMELINE_CHOICES = ("log", "stamp", "both")
 
 
 def _salvage_option(func: Any) -> Any:
@@ -27,6 +31,23 @@ def _salvage_option(func: Any) -> Any:
         "--salvage",
         is_flag=True,
         help="Read every intact message of a damaged file and report what was skipped.",
+    )(func)
+
+
+def _timeline_options(func: Any) -> Any:
+    func = click.option(
+        "--attach", multiple=True, metavar="FRAME=PARENT",
+        help="Place a frame the TF tree does not link below PARENT (identity; repeatable).",
+    )(func)
+    func = click.option(
+        "--stamp-tolerance", type=float, default=None, metavar="S",
+        help=f"Header stamps further than S seconds from the log time count as on another "
+        f"clock [default: {DEFAULT_STAMP_TOLERANCE_S:g}].",
+    )(func)
+    return click.option(
+        "--timeline", type=click.Choice(TIMELINE_CHOICES), default=None,
+        help="Timelines to log on: log (log_time), stamp (header stamps) or both [default: "
+        "log where stamps look like sim time or disagree with the log time, else both].",
     )(func)
 
 
@@ -161,6 +182,7 @@ def _parse_time(text: str | None, rec: Recording) -> int | None:
 @click.option("--topic", "topics", multiple=True, help="Only these topics (repeatable).")
 @click.option("--start", default=None, help="Start: seconds from the beginning, or @UNIX_SECONDS.")
 @click.option("--end", default=None, help="End: seconds from the beginning, or @UNIX_SECONDS.")
+@_timeline_options
 @_salvage_option
 def view(
     paths: Sequence[Path],
@@ -171,6 +193,9 @@ def view(
     topics: Sequence[str],
     start: str | None,
     end: str | None,
+    timeline: str | None,
+    stamp_tolerance: float | None,
+    attach: Sequence[str],
     salvage: bool,
 ) -> None:
     """Log a raw recording to Rerun (headless with --rrd, or a live viewer)."""
@@ -187,6 +212,9 @@ def view(
             connect_url=connect_url,
             serve_web=serve_web,
             hold=wait_for_ctrl_c,
+            timeline=timeline,
+            stamp_tolerance_s=stamp_tolerance,
+            attach=parse_attach(attach),
         )
         if salvage:
             report_salvage(rec)

@@ -5,12 +5,39 @@ from __future__ import annotations
 import os
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
+from replay.clocks import choose_timelines, clock_report, sample_clocks
 from replay.sources import Recording
+from replay.tf import StaticTransform
+from replay.tf_links import recording_tf_edges
 
-__all__ = ["view_recording", "wait_for_ctrl_c"]
+__all__ = ["not_shown_line", "view_recording", "wait_for_ctrl_c"]
+
+MAX_NAMES_CHARS = 120
+"""The topics named in the not-shown line stop before this many characters."""
+
+
+def not_shown_line(
+    skipped: Mapping[str, int], types: Mapping[str, str], *, limit: int = 3
+) -> str | None:
+    """One short line: how many topics had nothing to show, their types and the first few."""
+    if not skipped:
+        return None
+    topics = sorted(skipped)
+    kinds = sorted({types.get(t, "?") for t in topics})
+    kind_text = ", ".join(kinds[:2]) + (f" and {len(kinds) - 2} more types"
+                                        if len(kinds) > 2 else "")  # fmt: skip
+    picked: list[str] = []
+    for t in topics[:limit]:
+        if picked and sum(len(p) + 2 for p in (*picked, t)) > MAX_NAMES_CHARS:
+            break
+        picked.append(t)
+    shown = ", ".join(picked) + (", …" if len(topics) > len(picked) else "")
+    noun = "topic" if len(topics) == 1 else "topics"
+    return (f"not shown: {len(topics)} {noun} with no numbers, text or geometry "
+            f"({kind_text}): {shown}")
 
 
 def view_recording(
@@ -25,15 +52,27 @@ def view_recording(
     serve_web: bool = False,
     progress: bool = True,
     hold: Callable[[str], None] | None = None,
+    timeline: str | None = None,
+    stamp_tolerance_s: float | None = None,
+    attach: Sequence[StaticTransform] = (),
 ) -> str:
-    """Log every message of ``rec`` (in log-time order); returns a one-line summary.
+    """Log every message of ``rec`` (in log-time order); returns what to tell the user: notices
+    (clocks, TF, what was not shown), one per line, then a one-line summary.
 
-    The ``.rrd`` is written under a temporary name and renamed when complete. With
+    The recording's TF tree is read first, so that every frame is logged once (a child where it
+    has a parent anywhere, a root only where it has none); ``attach`` adds static transforms for
+    frames the tree does not link. ``timeline`` is ``log``, ``stamp`` or ``both``; ``None``
+    picks ``log`` when header stamps look like sim time or disagree with the log times by more
+    than ``stamp_tolerance_s``, else ``both``.
+
+    The ``.rrd`` is written under a temporary name and renamed when complete; Ctrl-C stops the
+    logging and keeps what was logged (the ``.rrd`` is closed cleanly and says so). With
     ``serve_web`` the data lives in this process: ``hold(uri)`` is called before the sink
     closes (the CLI waits there for Ctrl-C).
     """
     from tqdm import tqdm
 
+    from replay.clocks import DEFAULT_STAMP_TOLERANCE_S
     from replay.rerun_sink import RerunSink
 
     partial = rrd_path.with_name(rrd_path.name + ".partial") if rrd_path is not None else None
@@ -44,21 +83,34 @@ def view_recording(
     skipped: Counter[str] = Counter()
     selected = [rec.topic(t) for t in topics] if topics else list(rec.topics)
     total = sum(t.count for t in selected)
+    tolerance = DEFAULT_STAMP_TOLERANCE_S if stamp_tolerance_s is None else stamp_tolerance_s
+    report = clock_report(sample_clocks(rec, topics=[t.name for t in selected]),
+                          tolerance_s=tolerance)  # fmt: skip
+    timelines, clock_notice = choose_timelines(timeline, report)
+    edges = recording_tf_edges(rec)
     sink = RerunSink(rrd_path=partial, spawn=spawn, connect_url=connect_url, serve_web=serve_web,
-                     recording_id=" + ".join(p.name for p in rec.paths))
+                     recording_id=" + ".join(p.name for p in rec.paths), timelines=timelines)
+    interrupted = False
     try:
+        sink.declare_tf((e.parent, e.child) for e in edges)
+        sink.log_static_transforms(attach)
         with tqdm(total=total, unit="msg", desc="view", leave=False, disable=not progress or None
                   ) as bar:
-            for index, msg in enumerate(rec.messages(topics=topics, start=start_ns, end=end_ns)):
-                sink.set_frame(index, stamp_ns=msg.stamp_ns, log_time_ns=msg.log_time_ns)
-                if sink.log_message(msg):
-                    shown[msg.topic] += 1
-                else:
-                    skipped[msg.topic] += 1
-                bar.update(1)
+            try:
+                messages = rec.messages(topics=topics, start=start_ns, end=end_ns)
+                for index, msg in enumerate(messages):
+                    sink.set_frame(index, stamp_ns=msg.stamp_ns, log_time_ns=msg.log_time_ns)
+                    if sink.log_message(msg):
+                        shown[msg.topic] += 1
+                    else:
+                        skipped[msg.topic] += 1
+                    bar.update(1)
+            except KeyboardInterrupt:
+                interrupted = True
         sink.send_blueprint()
-        if hold is not None and sink.serve_uri:
+        if hold is not None and sink.serve_uri and not interrupted:
             hold(sink.serve_uri)
+        tf_notice = sink.tf_warning()
         sink.close()
         if partial is not None and rrd_path is not None:
             os.replace(partial, rrd_path)
@@ -68,13 +120,15 @@ def view_recording(
             partial.unlink()
     wall = time.perf_counter() - started
     where = f" into {rrd_path}" if rrd_path is not None else ""
+    types = {t.name: t.msgtype for t in rec.topics}
+    lines = [n for n in (clock_notice, tf_notice, not_shown_line(skipped, types)) if n]
     text = (f"logged {sum(shown.values())} messages of {len(shown)} topics{where} "
             f"in {wall:.2f} s")
-    if skipped:
-        text += f"; not shown (no visual form): {', '.join(sorted(skipped))}"
+    if interrupted:
+        text = f"interrupted: {text} (the file holds what was logged until Ctrl-C)"
     if sink.serve_uri:
         text += f"; serving at {sink.serve_uri}"
-    return text
+    return "\n".join([*lines, text])
 
 
 def wait_for_ctrl_c(uri: str) -> None:

@@ -13,9 +13,24 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from replay.rerun_sink.stream import RerunSinkError, escape_path
+from replay.rerun_sink.stream import (
+    TIMELINE_FRAME,
+    TIMELINE_LOG_TIME,
+    TIMELINE_STAMP,
+    RerunSinkError,
+    escape_path,
+)
 
-__all__ = ["default_blueprint", "strategy_blueprint", "strategy_blueprint_rrd"]
+__all__ = [
+    "default_blueprint",
+    "growing",
+    "series_groups",
+    "series_unit",
+    "strategy_blueprint",
+    "strategy_blueprint_rrd",
+]
+
+TIMELINES = (TIMELINE_LOG_TIME, TIMELINE_STAMP, TIMELINE_FRAME)
 
 
 def _image_views(image_entities: Sequence[str]) -> tuple[list[str], list[rrb.View]]:
@@ -32,28 +47,102 @@ def _image_views(image_entities: Sequence[str]) -> tuple[list[str], list[rrb.Vie
     return excluded, views
 
 
+UNIT_SUFFIXES: tuple[tuple[str, str], ...] = (
+    ("_m_s2", "m/s²"), ("_rad_s2", "rad/s²"), ("_rad_s", "rad/s"), ("_m_s", "m/s"),
+    ("_deg", "°"), ("_rad", "rad"), ("_ms", "ms"), ("_hz", "Hz"), ("_nm", "N·m"),
+    ("_fraction", "fraction"), ("_pct", "%"), ("_m", "m"), ("_s", "s"), ("_n", "N"),
+)
+"""Entity-name suffixes and the unit they mean (longest first)."""
+
+MAX_PLOTS = 6
+"""Series views at most in the default layout (the rest share an "other" view)."""
+
+
+def series_unit(entity: str) -> str | None:
+    """The unit an entity's name ends with (``…/range_m`` → ``m``), ``None`` if none."""
+    leaf = entity.rstrip("/").rsplit("/", 1)[-1]
+    for suffix, unit in UNIT_SUFFIXES:
+        if leaf.endswith(suffix) and len(leaf) > len(suffix):
+            return unit
+    return None
+
+
+def series_groups(series_entities: Sequence[str]) -> list[tuple[str, list[str]]]:
+    """Plots for the series: one per unit, one per topic for series without a unit (a
+    generic message's fields), the smallest groups merged into ``other`` beyond
+    :data:`MAX_PLOTS`."""
+    groups: dict[str, list[str]] = {}
+    for e in sorted(series_entities):
+        unit = series_unit(e)
+        key = unit if unit is not None else e.rsplit("/", 1)[0].removeprefix("topics/") or e
+        groups.setdefault(key, []).append(e)
+    ordered = sorted(groups.items(), key=lambda kv: (-len(kv[1]), kv[0]))
+    if len(ordered) <= MAX_PLOTS:
+        return ordered
+    head = ordered[: MAX_PLOTS - 1]
+    rest = [e for _, es in ordered[MAX_PLOTS - 1:] for e in es]
+    return [*head, ("other", rest)]
+
+
+def _plot_views(series_entities: Sequence[str]) -> list[rrb.View]:
+    if not series_entities:
+        return [rrb.TimeSeriesView(origin="/", name="Series")]
+    return [
+        rrb.TimeSeriesView(origin="/", name=name, contents=[f"+ /{e.strip('/')}" for e in es])
+        for name, es in series_groups(series_entities)
+    ]
+
+
+def growing(trajectory_entities: Sequence[str]) -> dict[str, rrb.VisibleTimeRanges]:
+    """Overrides that show each trajectory entity with all its history up to the cursor."""
+    ranges = rrb.VisibleTimeRanges([
+        rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.infinite(),
+                             end=rrb.TimeRangeBoundary.cursor_relative())
+        for tl in TIMELINES
+    ])  # fmt: skip
+    return {f"/{e.strip('/')}": ranges for e in trajectory_entities}
+
+
 def default_blueprint(
-    *, strategies: Sequence[str] = (), image_entities: Sequence[str] = ()
+    *,
+    strategies: Sequence[str] = (),
+    image_entities: Sequence[str] = (),
+    series_entities: Sequence[str] = (),
+    trajectory_entities: Sequence[str] = (),
+    geo_entities: Sequence[str] = (),
+    timeline: str | None = None,
 ) -> rrb.Blueprint:
-    """A 3D view of everything, 2D views of the images, plots and logs; one 3D view per
-    strategy when given.
+    """A 3D view of everything, 2D views of the images, plots (one per unit) and logs; one 3D
+    view per strategy when given.
 
     Strategy ``name`` is expected under ``strategies/<name>/``; every strategy view shows the
-    raw ``topics/`` and the ``tf/`` tree beside that strategy's products.
+    raw ``topics/`` and the ``tf/`` tree beside that strategy's products. Trajectories grow
+    with the time cursor; ``timeline`` is the one the time panel starts on.
     """
     excluded, image_views = _image_views(image_entities)
+    excluded += [f"- /{e.strip('/')}" for e in geo_entities]
+    overrides = growing(trajectory_entities)
+    panel = [rrb.TimePanel(timeline=timeline)] if timeline else []
+    plots = _plot_views(series_entities)
+    maps: list[rrb.View] = (
+        [rrb.MapView(origin="/", name="Map", contents=[f"+ /{e.strip('/')}" for e in geo_entities])]
+        if geo_entities else []
+    )
     side: list[rrb.View] = [
+        *maps,
         *image_views[:2],
-        rrb.TimeSeriesView(origin="/", name="Series"),
+        *(plots if len(plots) == 1 else [rrb.Tabs(*plots)]),  # type: ignore[list-item]
         rrb.TextLogView(origin="/", name="Log"),
     ]
     if not strategies:
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Spatial3DView(origin="/", name="3D", contents=["+ /**", *excluded]),
+                rrb.Spatial3DView(origin="/", name="3D", contents=["+ /**", *excluded],
+                                  overrides=overrides),  # type: ignore[arg-type]
                 rrb.Vertical(*side),
                 column_shares=[3, 2],
             ),
+            *panel,
             auto_views=False,
         )
     views: list[rrb.View] = []
@@ -65,6 +154,7 @@ def default_blueprint(
                 name=name,
                 contents=["+ /topics/**", "+ /tf/**", "+ /tf_roots/**", f"+ {base}/**",
                           *excluded],
+                overrides=overrides,  # type: ignore[arg-type]
             )
         )
     return rrb.Blueprint(
@@ -76,6 +166,7 @@ def default_blueprint(
             ),
             row_shares=[3, 1],
         ),
+        *panel,
         auto_views=False,
     )
 

@@ -1,6 +1,6 @@
 """Raw ROS messages → Rerun archetypes: one converter per message type.
 
-Raw ROS messages → Rerun archetypes: one converter per message type, in
+One converter per message type, in
 :data:`MESSAGE_CONVERTERS` (``msgtype → converter``), and the decoders they share.
 """
 
@@ -14,6 +14,8 @@ import numpy as np
 import numpy.typing as npt
 import rerun as rr
 
+from replay.rerun_sink.markers import MARKER_CONVERTERS
+from replay.rerun_sink.messages_nav import NAV_CONVERTERS
 from replay.rerun_sink.stream import (
     GRID_UNKNOWN_GREY,
     RerunSinkError,
@@ -251,34 +253,6 @@ def _on_imu(out: SinkStream, msg: Message, entity: str) -> None:
     )
 
 
-def _on_odometry(out: SinkStream, msg: Message, entity: str) -> None:
-    d = msg.data
-    pose = d.pose.pose
-    out.pose_marker(
-        entity,
-        frame_id=_frame_of(d),
-        translation_m=xyz(pose.position),
-        rotation_xyzw=xyzw(pose.orientation),
-    )
-    twist = d.twist.twist
-    out.series(
-        f"{entity}/twist", ("vx", "vy", "vz", "wx", "wy", "wz"),
-        (*xyz(twist.linear), *xyz(twist.angular)),
-        log_time_ns=msg.log_time_ns, stamp_ns=msg.stamp_ns,
-        frame_index=out.frame_index,
-    )
-
-
-def _on_pose_stamped(out: SinkStream, msg: Message, entity: str) -> None:
-    pose = msg.data.pose
-    out.pose_marker(
-        entity,
-        frame_id=_frame_of(msg.data),
-        translation_m=xyz(pose.position),
-        rotation_xyzw=xyzw(pose.orientation),
-    )
-
-
 def _on_tf(out: SinkStream, msg: Message, entity: str) -> None:
     del entity
     out.log_tf_message(msg)
@@ -367,6 +341,7 @@ def _on_navsatfix(out: SinkStream, msg: Message, entity: str) -> None:
         out.stream.log(
             entity, rr.GeoPoints(lat_lon=[[lat, lon]], radii=rr.Radius.ui_points(4.0))
         )
+        out.geo_entities.add(entity)
     out.series(
         f"{entity}/altitude_m", ("altitude",), (alt,),
         log_time_ns=msg.log_time_ns, stamp_ns=msg.stamp_ns, frame_index=out.frame_index,
@@ -386,15 +361,16 @@ MESSAGE_CONVERTERS: Mapping[str, MessageConverter] = {
     "sensor_msgs/msg/Image": _on_image,
     "sensor_msgs/msg/CompressedImage": _on_compressed_image,
     "sensor_msgs/msg/Imu": _on_imu,
-    "nav_msgs/msg/Odometry": _on_odometry,
     "nav_msgs/msg/OccupancyGrid": _on_occupancy_grid,
-    "geometry_msgs/msg/PoseStamped": _on_pose_stamped,
     "tf2_msgs/msg/TFMessage": _on_tf,
     "tf/msg/tfMessage": _on_tf,
     "vision_msgs/msg/Detection2DArray": _on_detection2d,
     "vision_msgs/msg/Detection3DArray": _on_detection3d,
     "std_msgs/msg/String": _on_string,
     "sensor_msgs/msg/NavSatFix": _on_navsatfix,
+    **NAV_CONVERTERS,
+    **MARKER_CONVERTERS,
 }
 """ROS2-style type name → converter ``(stream, message, topic entity)``; a type without one is
-not shown (its numbers still reach the products and metrics)."""
+shown by :func:`~replay.rerun_sink.generic.show_generic` (numbers as series, text, ROIs as
+boxes) or reported as not shown."""

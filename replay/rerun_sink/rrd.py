@@ -4,19 +4,18 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from replay.rerun_sink.stream import RerunSinkError
+from replay.rerun_sink.stream import RerunSinkError, viewer_executable
 
 __all__ = ["merge_rrds", "verify_rrd"]
 
 
 def _rerun_cli() -> str:
-    beside = Path(sys.executable).with_name("rerun")
-    if beside.exists():
-        return str(beside)
+    beside = viewer_executable()
+    if beside is not None:
+        return beside
     found = shutil.which("rerun")
     if found is None:
         raise RerunSinkError("the rerun command-line tool is not installed")

@@ -6,7 +6,7 @@ dispatch of messages and products to their converters.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, Self
@@ -17,6 +17,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from replay.rerun_sink.blueprints import default_blueprint
+from replay.rerun_sink.generic import show_generic
 from replay.rerun_sink.messages import MESSAGE_CONVERTERS, TF_TYPES
 from replay.rerun_sink.products import PRODUCT_CONVERTERS
 from replay.rerun_sink.stream import (
@@ -24,14 +25,18 @@ from replay.rerun_sink.stream import (
     SERIES_FLUSH_ROWS,
     TIMELINE_FRAME,
     TIMELINE_LOG_TIME,
+    TIMELINE_MODES,
     TIMELINE_STAMP,
     RerunSinkError,
     SinkStream,
     Times,
     join_path,
     topic_entity,
+    viewer_executable,
 )
 from replay.sources.base import Message
+from replay.tf import StaticTransform
+from replay.tf_links import unlinked_frames, unlinked_warning
 
 if TYPE_CHECKING:
     from replay.sync import Frame
@@ -53,6 +58,8 @@ class RerunSink:
         batch_rows: Scans and poses of one entity sent together with ``send_columns`` (each
             row keeps its own times). Default: 64 when only saving to a file, 1 (log each
             message at once) with a live viewer.
+        timelines: ``both`` (``log_time`` and ``stamp``), ``log`` or ``stamp``: the timelines
+            messages and products are logged on (the ``frame`` sequence in every case).
     """
 
     def __init__(
@@ -66,6 +73,7 @@ class RerunSink:
         serve_web: bool = False,
         prefix: str = "",
         batch_rows: int | None = None,
+        timelines: str = "both",
     ) -> None:
         if rrd_path is None and not spawn and connect_url is None and not serve_web:
             raise RerunSinkError(
@@ -75,6 +83,10 @@ class RerunSink:
         rows = batch_rows if batch_rows is not None else (1 if live else 64)
         if rows < 1:
             raise RerunSinkError(f"batch_rows must be at least 1, not {batch_rows}")
+        if timelines not in TIMELINE_MODES:
+            raise RerunSinkError(
+                f"timelines {timelines!r}: expected one of {', '.join(TIMELINE_MODES)}"
+            )
         path = Path(rrd_path) if rrd_path is not None else None
         if path is not None and not path.parent.is_dir():
             raise RerunSinkError(f"{path}: folder {path.parent} does not exist")
@@ -90,7 +102,7 @@ class RerunSink:
             if path is not None:
                 sinks.append(rr.FileSink(str(path)))
             if spawn:
-                rr.spawn(connect=False, recording=stream)
+                rr.spawn(connect=False, recording=stream, executable_path=viewer_executable())
                 sinks.append(rr.GrpcSink())
             if connect_url is not None:
                 sinks.append(rr.GrpcSink(connect_url))
@@ -111,6 +123,7 @@ class RerunSink:
             rrd_path=path,
             batch_rows=rows,
             series_rows=LIVE_SERIES_FLUSH_ROWS if live else SERIES_FLUSH_ROWS,
+            timelines=timelines,
         )
         self._prefix = prefix.strip("/")
 
@@ -167,19 +180,20 @@ class RerunSink:
         out = self._out
         if out.closed:
             return
-        lonely = sorted(out.unconnected - set(out.tf_parents.values()))
-        if lonely:
-            out.stream.log(
-                "tf_roots",
-                rr.TextLog(
-                    "frames not in the TF tree, shown at the origin: " + ", ".join(lonely),
-                    level=rr.TextLogLevel.WARN,
-                ),
-                static=True,
-            )
+        warning = self.tf_warning()
+        if warning:
+            out.stream.log("tf_roots", rr.TextLog(warning, level=rr.TextLogLevel.WARN),
+                           static=True)  # fmt: skip
         self.flush()
         out.stream.disconnect()
         out.closed = True
+
+    def tf_warning(self) -> str | None:
+        """One line naming the frames data were drawn in that the TF tree does not link to
+        its main tree (and their topics), or ``None``."""
+        out = self._out
+        parents = {**out.declared_parents, **out.tf_parents}
+        return unlinked_warning(unlinked_frames(parents, out.frame_users), parents)
 
     # -- time ------------------------------------------------------------------------------
 
@@ -234,6 +248,24 @@ class RerunSink:
         """Log every transform of a ``tf2_msgs/TFMessage`` (``/tf_static`` as static)."""
         self._out.log_tf_message(msg)
 
+    def declare_tf(self, edges: Iterable[tuple[str, str]]) -> None:
+        """Declare the recording's whole TF tree (``(parent, child)`` pairs) before logging:
+        a frame with a parent anywhere is then never linked as a root, whatever the order in
+        which its transforms arrive."""
+        for parent, child in edges:
+            p, c = parent.lstrip("/"), child.lstrip("/")
+            if p and c and p != c:
+                self._out.declared_parents.setdefault(c, p)
+
+    def log_static_transforms(self, transforms: Iterable[StaticTransform]) -> None:
+        """Log configured static transforms (``--attach``, a pipeline's ``[[tf.static]]``)."""
+        items = list(transforms)
+        self.declare_tf((t.parent, t.child) for t in items)
+        for t in items:
+            self.log_transform(parent_frame=t.parent, child_frame=t.child,
+                               translation_m=t.translation_m, rotation_xyzw=t.rotation_xyzw,
+                               stamp_ns=0, static=True)  # fmt: skip
+
     @property
     def tf_frames(self) -> Mapping[str, str]:
         """The TF tree seen so far: child frame → parent frame."""
@@ -242,20 +274,26 @@ class RerunSink:
     # -- raw messages ----------------------------------------------------------------------
 
     def log_message(self, msg: Message) -> bool:
-        """Log one decoded message; ``False`` when its type is not one the sink shows."""
+        """Log one decoded message; ``False`` when there is nothing in it the sink can show
+        (no converter for its type, and no numbers, text or boxes in it)."""
         convert = MESSAGE_CONVERTERS.get(msg.msgtype)
-        if convert is None:
-            return False
         out = self._out
+        out.current_topic = msg.topic
         if msg.msgtype not in TF_TYPES:
             out.set_times(log_time_ns=msg.log_time_ns, stamp_ns=msg.stamp_ns,
                           frame_index=out.frame_index)  # fmt: skip
+        entity = topic_entity(msg.topic)
         try:
-            convert(out, msg, topic_entity(msg.topic))
-        except (AttributeError, TypeError, ValueError) as err:
+            if convert is not None:
+                convert(out, msg, entity)
+            elif not show_generic(out, msg, entity):
+                return False
+        except (AttributeError, TypeError, ValueError, IndexError, KeyError) as err:
             raise RerunSinkError(
                 f"{msg.topic} ({msg.msgtype}) at {msg.log_time_ns} ns: cannot log: {err}"
             ) from err
+        finally:
+            out.current_topic = ""
         out.count(msg.msgtype)
         return True
 
@@ -322,9 +360,15 @@ class RerunSink:
         self, blueprint: rrb.BlueprintLike | None = None, *, strategies: Sequence[str] = ()
     ) -> None:
         """Send ``blueprint`` (default: :func:`default_blueprint` for ``strategies`` and the
-        images logged so far)."""
-        images = sorted(self._out.image_entities)
-        self._out.stream.send_blueprint(
-            blueprint if blueprint is not None
-            else default_blueprint(strategies=strategies, image_entities=images)
-        )  # fmt: skip
+        images, series and trajectories logged so far, on ``log_time`` unless the sink logs
+        ``stamp`` only). Call it after logging (a live viewer gets it at once too)."""
+        out = self._out
+        if blueprint is None:
+            timeline = TIMELINE_STAMP if out.timelines == "stamp" else TIMELINE_LOG_TIME
+            blueprint = default_blueprint(
+                strategies=strategies, image_entities=sorted(out.image_entities),
+                series_entities=sorted(out.series_entities),
+                trajectory_entities=sorted(out.trajectory_entities),
+                geo_entities=sorted(out.geo_entities), timeline=timeline,
+            )  # fmt: skip
+        out.stream.send_blueprint(blueprint)

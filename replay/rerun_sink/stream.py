@@ -7,6 +7,7 @@ views share one.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +27,7 @@ __all__ = [
     "SERIES_FLUSH_ROWS",
     "TIMELINE_FRAME",
     "TIMELINE_LOG_TIME",
+    "TIMELINE_MODES",
     "TIMELINE_STAMP",
     "RerunSinkError",
     "SinkStream",
@@ -34,11 +36,14 @@ __all__ = [
     "frame_entity",
     "join_path",
     "topic_entity",
+    "viewer_executable",
 ]
 
 TIMELINE_LOG_TIME = "log_time"
 TIMELINE_STAMP = "stamp"
 TIMELINE_FRAME = "frame"
+TIMELINE_MODES = ("both", "log", "stamp")
+"""``--timeline``: raw messages and products on ``log_time`` and ``stamp``, or on one of them."""
 SERIES_FLUSH_ROWS = 4096
 """Buffered scalar rows per entity before they are sent with ``send_columns`` (file only)."""
 LIVE_SERIES_FLUSH_ROWS = 32
@@ -52,12 +57,24 @@ F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
 
 _CONE_SEGMENTS = 16
+SERIES_COLORS: tuple[tuple[int, int, int], ...] = (
+    (230, 75, 60), (70, 170, 70), (60, 120, 230), (240, 170, 30), (160, 90, 220),
+    (30, 190, 200), (220, 90, 160), (140, 140, 140), (180, 200, 60),
+)
+"""Series colours, cycled per column (x red, y green, z blue for the first entity)."""
 GRID_UNKNOWN_GREY = 205
 """The grey of unknown cells in grid images (as map_server's 205)."""
 
 
 class RerunSinkError(ReplayError):
     """The Rerun sink cannot be set up, write its output, or log a value it was given."""
+
+
+def viewer_executable() -> str | None:
+    """The ``rerun`` viewer installed beside this Python (a venv's ``bin/``), else ``None``
+    (Rerun then looks on ``PATH``)."""
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -162,6 +179,15 @@ def stamp_to_ns(stamp: Any) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
+def _legend(entity: str, names: Sequence[str]) -> list[str]:
+    """Series names prefixed with their topic (``turtle1/cmd_vel vx``), so that one plot of
+    several topics tells them apart."""
+    if not entity.startswith("topics/"):
+        return list(names)
+    topic = entity.removeprefix("topics/").rsplit("/", 1)[0]
+    return [f"{topic} {n}" for n in names]
+
+
 # --------------------------------------------------------------------------------------------
 # Buffered rows, sent with send_columns
 # --------------------------------------------------------------------------------------------
@@ -216,13 +242,31 @@ class SinkStream:
     entity_frames: dict[str, str] = field(default_factory=dict)
     tf_parents: dict[str, str] = field(default_factory=dict)
     tf_rooted: set[str] = field(default_factory=set)
-    unconnected: set[str] = field(default_factory=set)
+    declared_parents: dict[str, str] = field(default_factory=dict)
+    """Child → parent of every frame with a parent somewhere in the recording (declared before
+    logging): never linked as roots, so that no frame is ever both a root and a child."""
+    frame_users: dict[str, set[str]] = field(default_factory=dict)
+    """Frame → the topics (or product entities) whose data are drawn in it."""
+    current_topic: str = ""
+    timelines: str = "both"
+    """Timelines rows are logged on: ``both`` (``log_time`` and ``stamp``), ``log`` or
+    ``stamp`` (the ``frame`` sequence whenever there is a frame)."""
     image_entities: set[str] = field(default_factory=set)
     """Entities holding 2D images: kept out of 3D views, each shown in a 2D view."""
     batch_rows: int = 1
     series_rows: int = 4096
     rows: dict[tuple[str, str], _Rows] = field(default_factory=dict)
     styled: set[str] = field(default_factory=set)
+    series_entities: dict[str, int] = field(default_factory=dict)
+    """Every scalar entity and its column count (the blueprint groups them by unit)."""
+    trails: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    """The last position of every trajectory entity (the next segment starts there)."""
+    trajectory_entities: set[str] = field(default_factory=set)
+    geo_entities: set[str] = field(default_factory=set)
+    """Entities holding ``GeoPoints`` (shown in a map view)."""
+    last_text: dict[str, str] = field(default_factory=dict)
+    """The last text logged per entity by converters that log text only when it changes."""
+    """Entities drawn with all their history up to the time cursor (growing lines)."""
     last_logged: dict[str, tuple[int, int]] = field(default_factory=dict)
     scan_angles: dict[tuple[float, float, int], tuple[F64, F64]] = field(default_factory=dict)
     cones: dict[float, tuple[F32, npt.NDArray[np.uint32]]] = field(default_factory=dict)
@@ -237,14 +281,23 @@ class SinkStream:
         self.now_stamp_ns = int(stamp_ns)
         self.now_frame_index = frame_index
         stream = self.stream
-        stream.set_time(TIMELINE_LOG_TIME, timestamp=_ts(log_time_ns))
-        stream.set_time(TIMELINE_STAMP, timestamp=_ts(stamp_ns))
+        if self.timelines != "stamp":
+            stream.set_time(TIMELINE_LOG_TIME, timestamp=_ts(log_time_ns))
+        if self.timelines != "log":
+            stream.set_time(TIMELINE_STAMP, timestamp=_ts(stamp_ns))
         if frame_index is not None:
             stream.set_time(TIMELINE_FRAME, sequence=int(frame_index))
             self.frame_timeline_on = True
         elif self.frame_timeline_on:
             stream.disable_timeline(TIMELINE_FRAME)
             self.frame_timeline_on = False
+
+    def text_changed(self, entity: str, text: str) -> bool:
+        """Whether ``text`` differs from the last one noted for ``entity`` (and note it)."""
+        if self.last_text.get(entity) == text:
+            return False
+        self.last_text[entity] = text
+        return True
 
     def count(self, key: str) -> None:
         self.counts[key] = self.counts.get(key, 0) + 1
@@ -257,13 +310,14 @@ class SinkStream:
         if not name:
             return
         frames = self.entity_frames
+        self.frame_users.setdefault(name, set()).add(self.current_topic or entity)
         if frames.get(entity) != name:
             self.stream.log(entity, rr.CoordinateFrame(name))
             frames[entity] = name
-            if name not in self.tf_parents and name not in self.tf_rooted:
+            if not self.has_parent(name) and name not in self.tf_rooted:
                 # Not (yet) in the TF tree: hang it below the entity root, so that its data is
                 # shown instead of the view failing on an unreachable frame. A transform that
-                # arrives later replaces the link (see log_transform); frames still unconnected
+                # arrives later replaces the link (see log_transform); frames still unlinked
                 # when the sink closes get a warning in the log view.
                 self.stream.log(
                     _root_link_entity(name),
@@ -271,7 +325,6 @@ class SinkStream:
                     static=True,
                 )
                 self.tf_rooted.add(name)
-                self.unconnected.add(name)
 
     def log_transform(
         self,
@@ -307,12 +360,13 @@ class SinkStream:
             static=static,
         )
         self.tf_parents[child] = parent
-        self.unconnected.discard(child)
         if child in self.tf_rooted:
-            # No longer a root: drop its static link to the entity root.
+            # No longer a root: drop its static link to the entity root. (Only where the tree
+            # was not declared up front, see RerunSink.declare_tf; the viewer may still see
+            # the frame defined twice.)
             self.stream.log(_root_link_entity(child), rr.Clear(recursive=False), static=True)
             self.tf_rooted.discard(child)
-        if parent not in self.tf_parents and parent not in self.tf_rooted:
+        if not self.has_parent(parent) and parent not in self.tf_rooted:
             # A tree root: hang it below the entity root so that the default view shows it.
             self.stream.log(
                 _root_link_entity(parent),
@@ -321,10 +375,24 @@ class SinkStream:
             )
             self.tf_rooted.add(parent)
 
+    def has_parent(self, frame: str) -> bool:
+        """Whether ``frame`` is a child in the TF tree (logged or declared)."""
+        return frame in self.tf_parents or frame in self.declared_parents
+
     def log_tf_message(self, msg: Message) -> None:
-        """Log every transform of a ``tf2_msgs/TFMessage`` (``/tf_static`` as static)."""
+        """Log every transform of a ``tf2_msgs/TFMessage`` (``/tf_static`` as static).
+
+        Every child of the message counts as having a parent before any edge is logged, so a
+        message that lists a child's edge before its parent's (as Nav2's ``/tf_static`` does)
+        never makes that parent a root."""
         static = msg.topic.rstrip("/").endswith("tf_static")
-        for tr in msg.data.transforms:
+        transforms = list(msg.data.transforms)
+        for tr in transforms:
+            child = _frame_name(str(tr.child_frame_id))
+            parent = _frame_name(str(tr.header.frame_id))
+            if child and parent and child != parent:
+                self.declared_parents.setdefault(child, parent)
+        for tr in transforms:
             stamp = getattr(tr.header, "stamp", None)
             stamp_ns = stamp_to_ns(stamp) if stamp is not None else msg.stamp_ns
             t = tr.transform
@@ -508,6 +576,7 @@ class SinkStream:
         frame_index: int | None,
     ) -> None:
         """One row of a scalar series (buffered, sent with ``send_columns``)."""
+        self.series_entities.setdefault(entity, len(values))
         self._buffer_rows(
             _SCALARS, entity, values, names=names,
             log_time_ns=log_time_ns, stamp_ns=stamp_ns, frame_index=frame_index,
@@ -526,14 +595,15 @@ class SinkStream:
         if buf is None or not buf.payload:
             return
         n = len(buf.payload)
-        indexes = [
-            rr.TimeColumn(
+        indexes = []
+        if self.timelines != "stamp":
+            indexes.append(rr.TimeColumn(
                 TIMELINE_LOG_TIME, timestamp=np.asarray(buf.log_time_ns).astype("datetime64[ns]")
-            ),
-            rr.TimeColumn(
+            ))  # fmt: skip
+        if self.timelines != "log":
+            indexes.append(rr.TimeColumn(
                 TIMELINE_STAMP, timestamp=np.asarray(buf.stamp_ns).astype("datetime64[ns]")
-            ),
-        ]
+            ))  # fmt: skip
         if buf.with_frame:
             indexes.append(rr.TimeColumn(TIMELINE_FRAME, sequence=np.asarray(buf.frame)))
         stream = self.stream
@@ -562,9 +632,17 @@ class SinkStream:
         self, entity: str, indexes: list[rr.TimeColumn], values: F64, names: tuple[str, ...]
     ) -> None:
         """A whole scalar column ``(N,)`` or ``(N, K)`` with ``send_columns``."""
-        if names and entity not in self.styled:
-            self.stream.log(entity, rr.SeriesLines(names=list(names)), static=True)
+        if entity not in self.styled:
+            k = int(values.shape[1])
+            if names or k > 1:
+                # Distinct hues per column, and shifted per entity so that two entities in
+                # one plot do not share colours.
+                shift = 3 * len(self.styled)
+                colors = [SERIES_COLORS[(shift + i) % len(SERIES_COLORS)] for i in range(k)]
+                self.stream.log(entity, rr.SeriesLines(names=_legend(entity, names) or None,
+                                                       colors=colors), static=True)  # fmt: skip
             self.styled.add(entity)
+            self.series_entities.setdefault(entity, k)
         column = values[:, 0] if values.shape[1] == 1 else values
         self.stream.send_columns(entity, indexes=indexes,
                                  columns=rr.Scalars.columns(scalars=column))  # fmt: skip

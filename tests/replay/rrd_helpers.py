@@ -83,3 +83,37 @@ def assert_verifies(path: Path) -> None:
     verify_rrd(path)  # the library helper agrees
 
 
+
+
+def child_frame_owners(entities: dict[str, EntityData]) -> dict[str, set[str]]:
+    """Every TF child frame of the .rrd and the entities that define it (static or temporal):
+    the viewer reports an error for a frame with two owners."""
+    owners: dict[str, set[str]] = {}
+    for path, ent in entities.items():
+        for store in (ent.static, ent.temporal):
+            for row in store.get("Transform3D:child_frame", []):
+                for frame in row if isinstance(row, list) else [row]:
+                    owners.setdefault(str(frame), set()).add(path)
+    return owners
+
+
+def tf_parents(entities: dict[str, EntityData]) -> dict[str, str]:
+    """Child frame → parent frame of every transform in the .rrd (the last one logged)."""
+    parents: dict[str, str] = {}
+    for ent in entities.values():
+        for store in (ent.static, ent.temporal):
+            kids = store.get("Transform3D:child_frame", [])
+            dads = store.get("Transform3D:parent_frame", [])
+            for child, parent in zip(kids, dads, strict=False):
+                c = child[0] if isinstance(child, list) else child
+                p = parent[0] if isinstance(parent, list) else parent
+                parents[str(c)] = str(p)
+    return parents
+
+
+def root_of(frame: str, parents: dict[str, str]) -> str:
+    seen = {frame}
+    while frame in parents and parents[frame] not in seen:
+        frame = parents[frame]
+        seen.add(frame)
+    return frame

@@ -159,16 +159,22 @@ def test_oko_odometry_and_twist_series(oko_rrd: tuple[Path, list[Message]]) -> N
     assert len(pose.rows("Points3D:positions")) == len(odom)
     p = odom[-1].data.pose.pose.position
     np.testing.assert_allclose(pose.rows("Points3D:positions")[-1][0], [p.x, p.y, p.z], atol=1e-6)
-    twist = data["/topics/odom/twist"]
-    rows = twist.rows("Scalars:scalars")
-    assert len(rows) == len(odom)
+    linear = data["/topics/odom/twist_linear_m_s"]
+    angular = data["/topics/odom/twist_angular_rad_s"]
+    rows = linear.rows("Scalars:scalars")
+    assert len(rows) == len(angular.rows("Scalars:scalars")) == len(odom)
     tw = odom[-1].data.twist.twist
-    np.testing.assert_allclose(
-        rows[-1], [tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y,
-                   tw.angular.z], atol=1e-9,
-    )
-    assert twist.static["SeriesLines:names"] == [["vx", "vy", "vz", "wx", "wy", "wz"]]
-    assert {"log_time", "stamp"} <= twist.timelines
+    np.testing.assert_allclose(rows[-1], [tw.linear.x, tw.linear.y, tw.linear.z], atol=1e-9)
+    np.testing.assert_allclose(angular.rows("Scalars:scalars")[-1],
+                               [tw.angular.x, tw.angular.y, tw.angular.z], atol=1e-9)
+    # Metres per second and radians per second in their own plots, each named by topic
+    assert linear.static["SeriesLines:names"] == [["odom vx", "odom vy", "odom vz"]]
+    assert angular.static["SeriesLines:names"] == [["odom wx", "odom wy", "odom wz"]]
+    colors = linear.static["SeriesLines:colors"][0] + angular.static["SeriesLines:colors"][0]
+    assert len(set(colors)) == 6  # no two lines share a hue
+    assert {"log_time", "stamp"} <= linear.timelines
+    # The path grows one segment per message after the first
+    assert len(data["/topics/odom/trajectory"].rows("LineStrips3D:strips")) == len(odom) - 1
 
 
 def test_oko_blueprint_is_saved(oko_rrd: tuple[Path, list[Message]]) -> None:
@@ -187,14 +193,24 @@ def test_images_clouds_and_grid(shared_dir: Path, tmp_path: Path) -> None:
         "/pointcloud": True,
         "/occupancygrid": True,
         "/compressedimage": True,
-        "/vector3": False,
-        "/point": False,
-        "/quaternion": False,
-        "/transform": False,
-        "/pose": False,
+        "/vector3": True,  # the geometry primitives: numbers as series, points and poses
+        "/point": True,
+        "/quaternion": True,
+        "/transform": True,
+        "/pose": True,
     }
     assert_verifies(path)
     data = load_rrd(path)
+    v = messages["/vector3"].data
+    assert data["/topics/vector3/values"].rows("Scalars:scalars") == [[v.x, v.y, v.z]]
+    assert data["/topics/vector3/values"].static["SeriesLines:names"] == [
+        ["vector3 x", "vector3 y", "vector3 z"]]
+    p = messages["/point"].data
+    np.testing.assert_allclose(data["/topics/point"].rows("Points3D:positions")[0],
+                               [[p.x, p.y, p.z]])  # fmt: skip
+    pose = messages["/pose"].data.position
+    np.testing.assert_allclose(data["/topics/pose"].rows("Points3D:positions")[0],
+                               [[pose.x, pose.y, pose.z]])  # fmt: skip
 
     # Image rgb8 360x240: the buffer holds the pixels row by row.
     img = messages["/image"].data
@@ -606,4 +622,6 @@ def test_frames_outside_the_tf_tree_are_shown_and_warned(tmp_path: Path) -> None
     assert "/tf_roots/map" in entities  # linked to the root instead of failing the view
     assert "/tf_roots/base_link" not in entities  # in the tree: no link
     log = entities["/tf_roots"].static["TextLog:text"]
-    assert log == [["frames not in the TF tree, shown at the origin: map"]]
+    assert log == [["TF: frames not linked to the tree of odom, shown at the origin: map (truth); "
+                    "place them with --attach map=PARENT or a [[tf.static]] entry of the "
+                    "pipeline"]]
