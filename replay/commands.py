@@ -16,7 +16,7 @@ import click
 
 from replay.clocks import DEFAULT_STAMP_TOLERANCE_S
 from replay.config import load_pipeline
-from replay.runner import run_pipeline_cli
+from replay.run_cli import run_pipeline_cli
 from replay.sources import Recording, open_recording
 from replay.tf_links import parse_attach
 from replay.viewing import view_recording, wait_for_ctrl_c
@@ -232,7 +232,12 @@ def view(
 @click.option("--serve-web", is_flag=True, help="Serve a web viewer.")
 @click.option("--start", default=None, help="Start: seconds from the beginning, or @UNIX_SECONDS.")
 @click.option("--end", default=None, help="End: seconds from the beginning, or @UNIX_SECONDS.")
-@click.option("--step", is_flag=True, help="Pause after each frame until Enter is pressed.")
+@click.option("--step", is_flag=True,
+              help="Step frame by frame: Enter/→ next, ← back, a number jumps to that frame, "
+              "'s SECONDS' seeks, q quits.")
+@click.option("--scans-mcap", is_flag=True,
+              help="With --out: also write every Scan product (fused scans) to products.mcap.")
+@_timeline_options
 @_salvage_option
 def run(
     config: Path,
@@ -244,9 +249,17 @@ def run(
     start: str | None,
     end: str | None,
     step: bool,
+    scans_mcap: bool,
+    timeline: str | None,
+    stamp_tolerance: float | None,
+    attach: Sequence[str],
     salvage: bool,
 ) -> None:
-    """Run a pipeline (TOML) over its recordings."""
+    """Run a pipeline (TOML) over its recordings.
+
+    --out writes summary.json, scalars.csv and the artefacts of the modules (maps as
+    map_server PGM/YAML and PNG). Ctrl-C stops and keeps what was written.
+    """
     pipeline = load_pipeline(config)
     run_pipeline_cli(
         pipeline,
@@ -260,4 +273,8 @@ def run(
         step=step,
         salvage=salvage,
         parse_time=_parse_time,
+        timeline=timeline,
+        stamp_tolerance_s=stamp_tolerance,
+        attach=parse_attach(attach),
+        scans_mcap=scans_mcap,
     )

@@ -6,8 +6,13 @@ From Python::
     from replay.runner import Runner
 
     with Runner(load_pipeline("examples/pipelines/scan_clip.toml")) as runner:
-        for result in runner.frames():
+        for result in runner:                       # = runner.frames()
             print(result.index, result.products["clip.scan"].ranges_m[:5])
+        runner.seek(12.5)                           # seconds from the first frame
+        runner.seek(stamp_ns=1_700_000_012_500_000_000)  # or an absolute stamp
+        result = runner.step()                      # the frame at or after it
+        back = runner.step_back()                   # the one before, recomputed
+        tenth = runner.goto(10)                     # frame 10 of the run
 
 The runner feeds a :class:`~replay.tf.TransformBuffer` from the pipeline's TF topics (static
 transforms once, dynamic ones up to a little past each frame), hands it to the modules, and
@@ -17,14 +22,10 @@ logs raw messages and products to a :class:`~replay.rerun_sink.RerunSink` when g
 
 from __future__ import annotations
 
-import json
-import os
-import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
@@ -32,17 +33,16 @@ from replay import registry
 from replay.config import PipelineConfig
 from replay.errors import FusionReplayError, ReplayError
 from replay.module import Module, ModuleFrame
-from replay.products import Scalars
 from replay.sources import Message, Recording, open_recording
 from replay.sync import Frame, Scheduler, SyncStats
 from replay.tf import TransformBuffer
-from replay.viewing import wait_for_ctrl_c
+from replay.tf_links import recording_tf_edges
 
 if TYPE_CHECKING:
     from replay.products import Product
     from replay.rerun_sink import RerunSink
 
-__all__ = ["FrameResult", "RunSummary", "Runner", "run_pipeline_cli"]
+__all__ = ["FrameResult", "RunSummary", "Runner"]
 
 
 
@@ -134,7 +134,21 @@ class Runner:
         self._raw_sink = sink
         self._products = Counter[str]()
         self._start_ns = start_ns
+        self._origin_ns: int | None = None
+        if sink is not None:
+            self._declare_tf(sink)
         self._reset_state(start_ns)
+
+    def _declare_tf(self, sink: RerunSink) -> None:
+        """Tell the sink the whole TF tree (recording and configured) before anything is
+        logged, so that no frame is linked as a root and later logged as a child; log the
+        configured static transforms with the raw messages."""
+        statics = (*self.config.static_transforms, *self.config.calibration_transforms)
+        sink.declare_tf((e.parent, e.child) for e in recording_tf_edges(
+            self.recording, self.config.tf_topics))
+        sink.declare_tf((t.parent, t.child) for t in statics)
+        if self.config.outputs.log_raw:
+            sink.log_static_transforms(statics)
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -193,9 +207,63 @@ class Runner:
             out[spec.name] = tuple(got)
         return out
 
-    def seek(self, time_ns: int) -> None:
-        """Continue from the first frame at or after ``time_ns`` (modules are reset)."""
-        self._reset_state(time_ns)
+    @property
+    def origin_ns(self) -> int:
+        """The stamp :meth:`seek` counts seconds from: the first driver message's time on the
+        driver stream's clock (its header stamp, or its log time), offset included."""
+        if self._origin_ns is None:
+            spec = self.config.stream(self.config.driver)
+            first = next(iter(self.recording.messages(topics=[spec.topic])), None)
+            info = self.recording.topic(spec.topic)
+            if first is not None:
+                self._origin_ns = spec.time_ns(first)
+            else:
+                self._origin_ns = (info.first_ns or 0) + spec.offset_ns
+        return self._origin_ns
+
+    def seek(self, seconds: float | None = None, *, stamp_ns: int | None = None) -> None:
+        """Continue from the first frame at or after ``seconds`` from the first frame
+        (:attr:`origin_ns`), or at or after the absolute ``stamp_ns`` (one of the two); the
+        modules are reset. The next :meth:`step` returns that frame, numbered as in the whole
+        run (frames not seen yet are counted by the synchroniser, without running modules)."""
+        if (seconds is None) == (stamp_ns is None):
+            raise ReplayError("Runner.seek takes seconds from the start or stamp_ns=, one of them")
+        target = int(stamp_ns) if stamp_ns is not None else self.origin_ns + round(
+            float(seconds or 0.0) * 1e9)
+        found = self._walk(lambda frame: frame.stamp_ns >= target, target_ns=target)
+        self._reset_state(target if found is None else found)
+
+    def goto(self, index: int) -> FrameResult | None:
+        """Frame ``index`` of the run (``None`` past the end); modules are reset there."""
+        if index < 0:
+            raise ReplayError(f"frame {index}: frames count from 0")
+        known = self.scheduler.known_ticks_ns
+        if index >= len(known):
+            found = self._walk(lambda frame: frame.index >= index, target_ns=None)
+            if found is None:
+                return None
+            known = self.scheduler.known_ticks_ns
+        self._reset_state(known[min(index, len(known) - 1)])
+        return self.step()
+
+    def _walk(self, reached: Callable[[Frame], bool], *, target_ns: int | None) -> int | None:
+        """Step the synchroniser alone past the frames seen so far until ``reached`` (so that
+        frame numbers stay those of the whole run); the stamp of that frame, ``None`` at the
+        end. Nothing to do (``target_ns`` returned) when the target is among the frames seen,
+        or when the run did not start at the beginning."""
+        known = self.scheduler.known_ticks_ns
+        if self._start_ns is not None or (
+            target_ns is not None and known and target_ns <= known[-1]
+        ):
+            return target_ns
+        if known:
+            self.scheduler.seek(known[-1])
+        else:
+            self.scheduler.rewind()
+        while (frame := self.scheduler.step()) is not None:
+            if reached(frame):
+                return frame.stamp_ns
+        return None
 
     # -- frames --------------------------------------------------------------------------------
 
@@ -256,7 +324,19 @@ class Runner:
         for frame in self.scheduler.frames():
             yield self._process(frame)
 
+    def __iter__(self) -> Iterator[FrameResult]:
+        """``for result in runner`` is :meth:`frames`."""
+        return self.frames()
+
+    def summary(self, frames: int, wall_s: float) -> RunSummary:
+        """The run's summary after ``frames`` frames in ``wall_s`` seconds."""
+        return RunSummary(
+            pipeline=self.config.name, frames=frames, products=dict(self._products),
+            sync=self.scheduler.stats, tf_messages=self.tf_messages, wall_s=wall_s,
+        )
+
     def step(self) -> FrameResult | None:
+        """The next frame, ``None`` at the end."""
         frame = self.scheduler.step()
         return None if frame is None else self._process(frame)
 
@@ -292,11 +372,7 @@ class Runner:
         finally:
             if bar is not None:
                 bar.close()
-        return RunSummary(
-            pipeline=self.config.name, frames=count, products=dict(self._products),
-            sync=self.scheduler.stats, tf_messages=self.tf_messages,
-            wall_s=time.perf_counter() - started,
-        )
+        return self.summary(count, time.perf_counter() - started)
 
     def close(self) -> None:
         if self._own_recording:
@@ -310,97 +386,3 @@ class Runner:
         tb: TracebackType | None,
     ) -> None:
         self.close()
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def scalar_rows(result: FrameResult) -> list[dict[str, Any]]:
-    """Long-form rows (frame, stamp_ns, product, key, value) of the frame's Scalars products."""
-    rows = []
-    for key, product in result.products.items():
-        if isinstance(product, Scalars):
-            for name, value in product.values.items():
-                rows.append({"frame": result.index, "stamp_ns": result.stamp_ns,
-                             "product": key, "key": name, "value": value})
-    return rows
-
-
-def run_pipeline_cli(
-    pipeline: PipelineConfig,
-    *,
-    rrd_path: Path | None,
-    out_dir: Path | None,
-    spawn: bool,
-    connect_url: str | None,
-    serve_web: bool,
-    start: str | None,
-    end: str | None,
-    step: bool,
-    salvage: bool,
-    parse_time: Callable[[str | None, Recording], int | None],
-) -> None:
-    """What ``fusion-replay run`` does (outputs are written under temporary names first)."""
-    import click
-
-    rrd = rrd_path or pipeline.outputs.rrd
-    out = out_dir or pipeline.outputs.dir
-    if step and not sys.stdin.isatty():
-        raise ReplayError("--step needs an interactive terminal (press Enter for each frame)")
-    recording = open_recording(list(pipeline.recordings), salvage=salvage)
-    sink = None
-    partial_rrd = None
-    try:
-        start_ns, end_ns = parse_time(start, recording), parse_time(end, recording)
-        if rrd is not None or spawn or connect_url or serve_web:
-            from replay.rerun_sink import RerunSink
-
-            if rrd is not None:
-                rrd.parent.mkdir(parents=True, exist_ok=True)
-                partial_rrd = rrd.with_name(rrd.name + ".partial")
-            sink = RerunSink(rrd_path=partial_rrd, spawn=spawn, connect_url=connect_url,
-                             serve_web=serve_web, recording_id=pipeline.name)
-        rows: list[dict[str, Any]] = []
-
-        def on_frame(result: FrameResult) -> None:
-            if out is not None:
-                rows.extend(scalar_rows(result))
-            if step:
-                names = ", ".join(sorted(result.products)) or "no products"
-                click.echo(f"frame {result.index} @ {result.stamp_ns}: {names}", err=True)
-                input("Enter for the next frame (Ctrl-C to stop) ")
-
-        with Runner(pipeline, sink=sink, recording=recording, start_ns=start_ns,
-                    end_ns=end_ns) as runner:
-            summary = runner.run(progress=not step, on_frame=on_frame)
-        if sink is not None:
-            sink.send_blueprint()
-            if sink.serve_uri:
-                wait_for_ctrl_c(sink.serve_uri)
-            sink.close()
-        if partial_rrd is not None and rrd is not None:
-            os.replace(partial_rrd, rrd)
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
-            _write_atomic(out / "summary.json", json.dumps(summary.as_dict(), indent=2) + "\n")
-            header = "frame,stamp_ns,product,key,value\n"
-            body = "".join(f"{r['frame']},{r['stamp_ns']},{r['product']},{r['key']},{r['value']}\n"
-                           for r in rows)
-            _write_atomic(out / "scalars.csv", header + body)
-        click.echo(
-            f"{summary.pipeline}: {summary.frames} frames in {summary.wall_s:.2f} s; products: "
-            + ", ".join(f"{k} ×{v}" for k, v in sorted(summary.products.items())),
-            err=True,
-        )
-        for name, st in summary.sync.streams.items():
-            click.echo(
-                f"  {name}: {st.received} received, {st.used} used, {st.unmatched} unmatched, "
-                f"{st.late} late, {st.out_of_order} out of order", err=True,
-            )
-    finally:
-        recording.close()
-        if partial_rrd is not None and partial_rrd.exists():
-            partial_rrd.unlink()
