@@ -239,42 +239,13 @@ def view(
               help="With --out: also write every Scan product (fused scans) to products.mcap.")
 @_timeline_options
 @_salvage_option
-def run(
-    config: Path,
-    rrd: Path | None,
-    out_dir: Path | None,
-    spawn: bool,
-    connect_url: str | None,
-    serve_web: bool,
-    start: str | None,
-    end: str | None,
-    step: bool,
-    scans_mcap: bool,
-    timeline: str | None,
-    stamp_tolerance: float | None,
-    attach: Sequence[str],
-    salvage: bool,
-) -> None:
+def run(config: Path, rrd: Path | None, attach: Sequence[str], stamp_tolerance: float | None,
+        **options: Any) -> None:
     """Run a pipeline (TOML) over its recordings.
 
     --out writes summary.json, scalars.csv and the artefacts of the modules (maps as
     map_server PGM/YAML and PNG). Ctrl-C stops and keeps what was written.
     """
     pipeline = load_pipeline(config)
-    run_pipeline_cli(
-        pipeline,
-        rrd_path=rrd,
-        out_dir=out_dir,
-        spawn=spawn,
-        connect_url=connect_url,
-        serve_web=serve_web,
-        start=start,
-        end=end,
-        step=step,
-        salvage=salvage,
-        parse_time=_parse_time,
-        timeline=timeline,
-        stamp_tolerance_s=stamp_tolerance,
-        attach=parse_attach(attach),
-        scans_mcap=scans_mcap,
-    )
+    run_pipeline_cli(pipeline, rrd_path=rrd, parse_time=_parse_time, attach=parse_attach(attach),
+                     stamp_tolerance_s=stamp_tolerance, **options)
