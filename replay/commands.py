@@ -14,8 +14,9 @@ from typing import Any
 
 import click
 
-from replay.clocks import DEFAULT_STAMP_TOLERANCE_S
+from replay.clocks import DEFAULT_STAMP_TOLERANCE_S, clock_report, describe_span, sample_clocks
 from replay.config import load_pipeline
+from replay.file_facts import file_facts, merge_notes, recording_files
 from replay.run_cli import run_pipeline_cli
 from replay.sources import Recording, open_recording
 from replay.tf_links import parse_attach
@@ -63,14 +64,49 @@ def _duration(ns: int) -> str:
     secs = ns / 1e9
     if secs < 60:
         return f"{secs:.3f} s"
+    if secs > 2 * 86400:
+        return f"{describe_span(ns)} ({secs:.3f} s)"
     minutes, rest = divmod(secs, 60)
     hours, minutes = divmod(int(minutes), 60)
     text = f"{hours}h {minutes}m {rest:.1f}s" if hours else f"{minutes}m {rest:.1f}s"
     return f"{text} ({secs:.3f} s)"
 
 
-def info_dict(rec: Recording) -> dict[str, Any]:
-    """The summary ``info --json`` prints."""
+def _facts(rec: Recording, *, stamp_tolerance_s: float) -> dict[str, Any]:
+    """Per file: size, compression, chunks, span, gaps; clocks; notes on merged recordings."""
+    files = [file_facts(f, info) for f, info in recording_files(list(rec.paths))]
+    report = clock_report(sample_clocks(rec), tolerance_s=stamp_tolerance_s)
+    by_path: dict[str, tuple[int | None, int | None]] = {}
+    for path in rec.paths:
+        inside = [f for f in files if Path(f.path) == path or path in Path(f.path).parents]
+        starts = [f.start_ns for f in inside if f.start_ns is not None]
+        ends = [f.end_ns for f in inside if f.end_ns is not None]
+        by_path[path.name] = (min(starts) if starts else None, max(ends) if ends else None)
+    notes = merge_notes([(name, s, e) for name, (s, e) in by_path.items()])
+    if report.log_sim_time:
+        notes.append("the log times are sim time (recorded with use_sim_time): dates near "
+                     "1970 are seconds since the simulator started")
+    clocks = report.notice()
+    if clocks and report.mixed:
+        clocks += " (mixed clocks)"
+    return {
+        "files": [f.as_dict() for f in files],
+        "clocks": {"sim_time": sorted(report.sim_time), "skewed": dict(report.skewed),
+                   "log_sim_time": report.log_sim_time, "mixed": report.mixed,
+                   "notice": clocks},
+        "notes": notes,
+    }
+
+
+def info_dict(rec: Recording, *, facts: bool = True,
+              stamp_tolerance_s: float = DEFAULT_STAMP_TOLERANCE_S) -> dict[str, Any]:
+    """The summary ``info --json`` prints (``facts``: with the per-file facts, the clocks and
+    the notes on merged recordings)."""
+    extra = _facts(rec, stamp_tolerance_s=stamp_tolerance_s) if facts else {}
+    return {**_summary(rec), **extra}
+
+
+def _summary(rec: Recording) -> dict[str, Any]:
     return {
         "paths": [str(p) for p in rec.paths],
         "format": rec.format,
@@ -138,17 +174,64 @@ def _print_info(summary: dict[str, Any]) -> None:
             )
     else:
         lines.append("topics:      none")
+    lines.extend(_facts_lines(summary))
     click.echo("\n".join(lines))
+
+
+def _size(n: int) -> str:
+    for unit, scale in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{n} B"
+
+
+def _facts_lines(summary: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    files = summary.get("files", [])
+    several = len(files) > 1
+    for i, f in enumerate(files):
+        head = "files:      " if i == 0 else "            "
+        comp = ", ".join(f"{k} ×{v}" if f["chunks"] is not None else k
+                         for k, v in sorted(f["compression"].items())) or "-"
+        n = f["chunks"]
+        chunks = "no chunks" if n is None else f"{n} chunk" + ("" if n == 1 else "s")
+        if not f["indexed"]:
+            chunks = "no index (fusion-replay reindex rebuilds it)"
+        span = ""
+        if several and f["start_ns"] is not None and f["end_ns"] is not None:
+            span = (f"  {_stamp(f['start_ns']).split(' UTC')[0]} → "
+                    f"{_stamp(f['end_ns']).split(' UTC')[0]}")
+        name = Path(f["path"]).name
+        lines.append(f"{head} {name}  {_size(f['size_bytes'])}  {f['format']}  {chunks}  "
+                     f"compression: {comp}{span}")
+    gaps = [(Path(f["path"]).name, g) for f in files for g in f["gaps"]]
+    for i, (name, g) in enumerate(gaps[:5]):
+        head = "gaps:       " if i == 0 else "            "
+        lines.append(f"{head} {describe_span(g['duration_ns'])} without messages after "
+                     f"{_stamp(g['after_ns']).split(' (')[0]} in {name}")
+    if len(gaps) > 5:
+        lines.append(f"             and {len(gaps) - 5} more")
+    clocks = summary.get("clocks", {}).get("notice")
+    if clocks:
+        lines.append(f"clocks:      {clocks}")
+    for i, note in enumerate(summary.get("notes", [])):
+        lines.append(("note:        " if i == 0 else "             ") + note)
+    return lines
 
 
 @click.command()
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @_salvage_option
-def info(paths: Sequence[Path], as_json: bool, salvage: bool) -> None:
-    """Summarise recordings (opened together as one timeline): format, duration, topics."""
+@click.option("--stamp-tolerance", type=float, default=DEFAULT_STAMP_TOLERANCE_S,
+              show_default=True, metavar="S",
+              help="Header stamps further than S seconds from the log time are flagged.")
+def info(paths: Sequence[Path], as_json: bool, salvage: bool, stamp_tolerance: float) -> None:
+    """Summarise recordings (opened together as one timeline): format, duration, topics,
+    and per file its size, compression and chunks; flags sim time, mixed clocks, gaps and
+    recordings that do not belong together."""
     with open_recording(list(paths), salvage=salvage) as rec:
-        summary = info_dict(rec)
+        summary = info_dict(rec, stamp_tolerance_s=stamp_tolerance)
         if as_json:
             json.dump(summary, sys.stdout, indent=2)
             sys.stdout.write("\n")

@@ -12,6 +12,7 @@ from typing import Any
 
 from replay.errors import RecordingError, TopicNotFoundError
 from replay.sources.base import (
+    Channel,
     Message,
     RawItem,
     RawMessage,
@@ -171,6 +172,11 @@ class Recording:
     @property
     def message_count(self) -> int:
         return sum(t.count for t in self.topics)
+
+    @property
+    def channels(self) -> tuple[Channel, ...]:
+        """Every channel of every file (topic, type, encoding, schema), in file order."""
+        return tuple(ch for backend in self._backends for ch in backend.channels)
 
     @property
     def salvage_reports(self) -> tuple[SalvageReport, ...]:

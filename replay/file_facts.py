@@ -1,0 +1,233 @@
+"""What ``info`` says about each storage file: size, compression, chunks, span and gaps.
+
+Read from each file's own index (an MCAP summary, a ROS1 bag's chunk infos, a ROS2 bag's
+metadata and its sqlite3 tables) without decoding messages, so ``info`` stays fast; plus the
+notes ``info`` adds about recordings opened together (spans that do not overlap).
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from itertools import pairwise
+from pathlib import Path
+from typing import Any
+
+from replay.clocks import describe_span
+from replay.errors import FusionReplayError
+
+__all__ = [
+    "DEFAULT_GAP_S",
+    "FileFacts",
+    "Gap",
+    "file_facts",
+    "merge_notes",
+    "recording_files",
+]
+
+DEFAULT_GAP_S = 10.0
+"""Stretches without any message longer than this are reported as gaps."""
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_ROS1_MAGIC = b"#ROSBAG V2.0\n"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Gap:
+    after_ns: int
+    duration_ns: int
+
+
+@dataclass(slots=True, kw_only=True)
+class FileFacts:
+    """One storage file (an ``.mcap``, a ``.bag``, a ``.db3``)."""
+
+    path: str
+    format: str
+    size_bytes: int
+    compression: dict[str, int] = field(default_factory=dict)
+    """Compression → number of chunks (``none`` for uncompressed ones); for ROS2 sqlite3
+    bags the bag's ``compression_format``/``compression_mode``."""
+    chunks: int | None = None
+    messages: int | None = None
+    start_ns: int | None = None
+    end_ns: int | None = None
+    gaps: list[Gap] = field(default_factory=list)
+    indexed: bool = True
+    """False for an MCAP without a summary or a bag without index (``reindex`` it)."""
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "path": self.path, "format": self.format, "size_bytes": self.size_bytes,
+            "compression": dict(self.compression), "chunks": self.chunks,
+            "messages": self.messages, "start_ns": self.start_ns, "end_ns": self.end_ns,
+            "indexed": self.indexed,
+            "gaps": [{"after_ns": g.after_ns, "duration_ns": g.duration_ns} for g in self.gaps],
+        }
+
+
+def recording_files(paths: Sequence[Path]) -> list[tuple[Path, dict[str, Any]]]:
+    """The storage files behind ``paths`` (a ROS2 bag directory's files, with its metadata)."""
+    from replay.sources.ros2_backend import storage_files
+
+    out: list[tuple[Path, dict[str, Any]]] = []
+    for p in paths:
+        if p.is_dir() or p.name == "metadata.yaml":
+            files, info = storage_files(p if p.is_dir() else p.parent)
+            out.extend((f, info) for f in files)
+        else:
+            out.append((p, {}))
+    return out
+
+
+def _gaps(spans: list[tuple[int, int]], gap_ns: int) -> list[Gap]:
+    """Gaps between time ranges (chunks), longer than ``gap_ns``."""
+    gaps: list[Gap] = []
+    reach: int | None = None
+    for start, end in sorted(spans):
+        if reach is not None and start - reach > gap_ns:
+            gaps.append(Gap(after_ns=reach, duration_ns=start - reach))
+        reach = end if reach is None else max(reach, end)
+    return gaps
+
+
+def _mcap(path: Path, facts: FileFacts, gap_ns: int) -> None:
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    try:
+        with path.open("rb") as f:
+            summary = make_reader(f).get_summary()
+    except (McapError, OSError, ValueError, struct.error):
+        summary = None
+    if summary is None:
+        facts.indexed = False
+        return
+    chunks = summary.chunk_indexes
+    facts.chunks = len(chunks)
+    for c in chunks:
+        kind = c.compression or "none"
+        facts.compression[kind] = facts.compression.get(kind, 0) + 1
+    stats = summary.statistics
+    if stats is not None:
+        facts.messages = int(stats.message_count)
+        if stats.message_count:
+            facts.start_ns, facts.end_ns = stats.message_start_time, stats.message_end_time
+    facts.gaps = _gaps([(c.message_start_time, c.message_end_time) for c in chunks], gap_ns)
+
+
+def _ros1_chunk_compression(f: Any, pos: int) -> str:
+    f.seek(pos)
+    head = f.read(4)
+    if len(head) < 4:
+        return "?"
+    (length,) = struct.unpack("<i", head)
+    data = f.read(max(0, min(length, 4096)))
+    i = 0
+    while i + 4 <= len(data):
+        (n,) = struct.unpack_from("<i", data, i)
+        name, _, value = data[i + 4:i + 4 + n].partition(b"=")
+        if name == b"compression":
+            return str(value.decode("ascii", "replace"))
+        i += 4 + n
+    return "?"
+
+
+def _ros1(path: Path, facts: FileFacts, gap_ns: int) -> None:
+    from rosbags.rosbag1 import Reader, ReaderError
+
+    try:
+        reader = Reader(path)
+        reader.open()
+    except (ReaderError, struct.error, ValueError, EOFError, OSError):
+        facts.indexed = False
+        return
+    try:
+        infos = list(reader.chunk_infos)
+        facts.chunks = len(infos)
+        facts.messages = sum(sum(ci.connection_counts.values()) for ci in infos)
+        with path.open("rb") as f:
+            for ci in infos:
+                kind = _ros1_chunk_compression(f, ci.pos)
+                facts.compression[kind] = facts.compression.get(kind, 0) + 1
+        if infos:
+            facts.start_ns = min(ci.start_time for ci in infos)
+            facts.end_ns = max(ci.end_time for ci in infos)
+        facts.gaps = _gaps([(ci.start_time, ci.end_time) for ci in infos], gap_ns)
+    finally:
+        reader.close()
+
+
+def _sqlite(path: Path, facts: FileFacts, info: dict[str, Any], gap_ns: int) -> None:
+    fmt = str(info.get("compression_format") or "")
+    mode = str(info.get("compression_mode") or "")
+    facts.compression = {f"{fmt} ({mode.lower()})" if fmt else "none": 1}
+    uri = f"file:{path}?mode=ro"
+    try:
+        con = sqlite3.connect(uri, uri=True)
+    except sqlite3.Error:
+        facts.indexed = False
+        return
+    try:
+        count, first, last = con.execute(
+            "SELECT COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages").fetchone()
+        facts.messages = int(count)
+        facts.start_ns, facts.end_ns = first, last
+        rows = con.execute(
+            "SELECT prev, gap FROM (SELECT LAG(timestamp) OVER (ORDER BY timestamp) AS prev, "
+            "timestamp - LAG(timestamp) OVER (ORDER BY timestamp) AS gap FROM messages) "
+            "WHERE gap > ? ORDER BY prev", (gap_ns,)).fetchall()
+        facts.gaps = [Gap(after_ns=int(p), duration_ns=int(g)) for p, g in rows]
+    except sqlite3.Error:
+        facts.indexed = False
+    finally:
+        con.close()
+
+
+def file_facts(path: Path, info: dict[str, Any] | None = None, *,
+               gap_s: float = DEFAULT_GAP_S) -> FileFacts:  # fmt: skip
+    """The facts of one storage file (``info``: its ROS2 bag's metadata, if any)."""
+    gap_ns = round(gap_s * 1e9)
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as f:
+            magic = f.read(16)
+    except OSError as err:
+        raise FusionReplayError(f"{path}: cannot read ({err.strerror})") from None
+    if path.name.endswith(".zstd"):
+        facts = FileFacts(path=str(path), format="zstd", size_bytes=size,
+                          compression={"zstd (file)": 1})
+    elif magic.startswith(_MCAP_MAGIC):
+        facts = FileFacts(path=str(path), format="mcap", size_bytes=size)
+        _mcap(path, facts, gap_ns)
+    elif magic.startswith(_ROS1_MAGIC):
+        facts = FileFacts(path=str(path), format="ros1", size_bytes=size)
+        _ros1(path, facts, gap_ns)
+    elif magic.startswith(b"SQLite format 3\x00"):
+        facts = FileFacts(path=str(path), format="ros2-sqlite3", size_bytes=size)
+        _sqlite(path, facts, info or {}, gap_ns)
+    else:
+        facts = FileFacts(path=str(path), format="?", size_bytes=size, indexed=False)
+    return facts
+
+
+def merge_notes(spans: Sequence[tuple[str, int | None, int | None]]) -> list[str]:
+    """Notes on recordings opened together (``(name, start, end)`` per path): spans that do
+    not overlap, and how much of the merged duration is the time between them."""
+    known = sorted((s, e, n) for n, s, e in spans if s is not None and e is not None)
+    if len(known) < 2:
+        return []
+    notes = []
+    total = max(e for _, e, _ in known) - known[0][0]
+    apart = 0
+    for (_s0, e0, n0), (s1, _e1, n1) in pairwise(known):
+        if s1 > e0:
+            apart += s1 - e0
+            notes.append(f"{n1} starts {describe_span(s1 - e0)} after {n0} ends: they do not "
+                         "overlap")  # fmt: skip
+    if apart and total and apart > total / 2:
+        notes.append(f"the merged duration is mostly time between unrelated recordings "
+                     f"({describe_span(apart)} of {describe_span(total)}); open them apart "
+                     "unless they belong together")  # fmt: skip
+    return notes
