@@ -16,7 +16,7 @@ import click
 
 from replay.clocks import DEFAULT_STAMP_TOLERANCE_S, clock_report, describe_span, sample_clocks
 from replay.config import load_pipeline
-from replay.file_facts import file_facts, merge_notes, recording_files
+from replay.file_facts import file_facts, merge_notes, recording_files, timeline_gaps
 from replay.run_cli import run_pipeline_cli
 from replay.sources import Recording, open_recording
 from replay.tf_links import parse_attach
@@ -89,8 +89,10 @@ def _facts(rec: Recording, *, stamp_tolerance_s: float) -> dict[str, Any]:
     clocks = report.notice()
     if clocks and report.mixed:
         clocks += " (mixed clocks)"
+    gaps = timeline_gaps(rec, files)
     return {
         "files": [f.as_dict() for f in files],
+        "gaps": [{"after_ns": g.after_ns, "duration_ns": g.duration_ns} for g in gaps],
         "clocks": {"sim_time": sorted(report.sim_time), "skewed": dict(report.skewed),
                    "log_sim_time": report.log_sim_time, "mixed": report.mixed,
                    "notice": clocks},
@@ -204,11 +206,11 @@ def _facts_lines(summary: dict[str, Any]) -> list[str]:
         name = Path(f["path"]).name
         lines.append(f"{head} {name}  {_size(f['size_bytes'])}  {f['format']}  {chunks}  "
                      f"compression: {comp}{span}")
-    gaps = [(Path(f["path"]).name, g) for f in files for g in f["gaps"]]
-    for i, (name, g) in enumerate(gaps[:5]):
+    gaps = summary.get("gaps", [])
+    for i, g in enumerate(gaps[:5]):
         head = "gaps:       " if i == 0 else "            "
         lines.append(f"{head} {describe_span(g['duration_ns'])} without messages after "
-                     f"{_stamp(g['after_ns']).split(' (')[0]} in {name}")
+                     f"{_stamp(g['after_ns']).split(' (')[0]}")
     if len(gaps) > 5:
         lines.append(f"             and {len(gaps) - 5} more")
     clocks = summary.get("clocks", {}).get("notice")

@@ -25,6 +25,7 @@ __all__ = [
     "file_facts",
     "merge_notes",
     "recording_files",
+    "timeline_gaps",
 ]
 
 DEFAULT_GAP_S = 10.0
@@ -210,6 +211,27 @@ def file_facts(path: Path, info: dict[str, Any] | None = None, *,
     else:
         facts = FileFacts(path=str(path), format="?", size_bytes=size, indexed=False)
     return facts
+
+
+EXACT_GAPS_MAX_BYTES = 512 << 20
+"""Up to this much data, gaps come from every message's log time; beyond, from the chunk
+indexes (a gap inside one chunk is then missed)."""
+
+
+def timeline_gaps(rec: Any, files: Sequence[FileFacts], *,
+                  gap_s: float = DEFAULT_GAP_S) -> list[Gap]:  # fmt: skip
+    """Stretches of the recording's timeline without any message longer than ``gap_s``."""
+    gap_ns = round(gap_s * 1e9)
+    if sum(f.size_bytes for f in files) > EXACT_GAPS_MAX_BYTES:
+        return sorted((g for f in files for g in f.gaps), key=lambda g: g.after_ns)
+    gaps: list[Gap] = []
+    prev: int | None = None
+    for raw in rec.raw_messages():
+        t = raw.log_time_ns
+        if prev is not None and t - prev > gap_ns:
+            gaps.append(Gap(after_ns=prev, duration_ns=t - prev))
+        prev = t if prev is None else max(prev, t)
+    return gaps
 
 
 def merge_notes(spans: Sequence[tuple[str, int | None, int | None]]) -> list[str]:
