@@ -28,6 +28,7 @@ from replay.clocks import DEFAULT_STAMP_TOLERANCE_S, choose_timelines, clock_rep
 from replay.config import PipelineConfig
 from replay.errors import ReplayError
 from replay.products import Scalars
+from replay.rerun_ids import application_id
 from replay.runner import FrameResult, Runner
 from replay.sources import Recording, open_recording
 from replay.tf import StaticTransform
@@ -181,6 +182,7 @@ def run_pipeline_cli(
                 partial_rrd = rrd.with_name(rrd.name + ".partial")
             sink = RerunSink(rrd_path=partial_rrd, spawn=spawn, connect_url=connect_url,
                              serve_web=serve_web, recording_id=pipeline.name,
+                             application_id=application_id("run", pipeline.name),
                              timelines=timelines)  # fmt: skip
             sink.log_static_transforms(attach)
         rows: list[dict[str, Any]] = []

@@ -9,6 +9,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from replay.clocks import choose_timelines, clock_report, sample_clocks
+from replay.rerun_ids import application_id
 from replay.sources import Recording
 from replay.tf import StaticTransform
 from replay.tf_links import recording_tf_edges
@@ -88,8 +89,10 @@ def view_recording(
                           tolerance_s=tolerance)  # fmt: skip
     timelines, clock_notice = choose_timelines(timeline, report)
     edges = recording_tf_edges(rec)
+    label = " + ".join(p.name for p in rec.paths)
     sink = RerunSink(rrd_path=partial, spawn=spawn, connect_url=connect_url, serve_web=serve_web,
-                     recording_id=" + ".join(p.name for p in rec.paths), timelines=timelines)
+                     application_id=application_id("view", label), recording_id=label,
+                     timelines=timelines)
     interrupted = False
     try:
         sink.declare_tf((e.parent, e.child) for e in edges)

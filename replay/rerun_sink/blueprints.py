@@ -39,7 +39,9 @@ def _image_views(image_entities: Sequence[str]) -> tuple[list[str], list[rrb.Vie
     A 2D image inside a 3D view (without a pinhole) is an error in the viewer, and a 2D view
     of an image's whole subtree would pull in 3D children (a grid's textured ``plane``)."""
     paths = [f"/{e.strip('/')}" for e in image_entities if e.strip("/")]
-    excluded = [f"- {p}" for p in paths]
+    # Excluding an entity hides its subtree in the viewer: a grid's textured plane below its
+    # image is brought back by name.
+    excluded = [rule for p in paths for rule in (f"- {p}", f"+ {p}/plane")]
     views: list[rrb.View] = [
         rrb.Spatial2DView(origin=p, name=p.rsplit("/", 1)[-1] or p, contents=["+ $origin"])
         for p in paths

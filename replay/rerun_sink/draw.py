@@ -31,6 +31,8 @@ TRAJECTORY = "trajectory"
 """The child entity of a pose topic that holds its path (one segment per message)."""
 
 _TRAIL_COLOR = (255, 190, 40)
+UNKNOWN_VARIANCE_M2 = 1e3
+"""Position variances at or above this are read as "not estimated"."""
 
 
 def trajectory(out: SinkStream, entity: str, *, frame_id: str,
@@ -74,7 +76,14 @@ def covariance_ellipsoid(
     else:
         return
     m = (m + m.T) / 2.0
-    if not np.isfinite(m).all() or not np.any(m):
+    if not np.isfinite(m).all():
+        return
+    # Variances of 1e3 m² and more are how drivers say "not estimated" (1e6 for z of a 2D
+    # robot): that axis is drawn flat rather than as a kilometre-wide shell.
+    unknown = np.diag(m) >= UNKNOWN_VARIANCE_M2
+    m[unknown, :] = 0.0
+    m[:, unknown] = 0.0
+    if not np.any(m):
         return
     values, vectors = np.linalg.eigh(m)
     half = sigma * np.sqrt(np.clip(values, 0.0, None))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import sys
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -634,13 +635,17 @@ class SinkStream:
         """A whole scalar column ``(N,)`` or ``(N, K)`` with ``send_columns``."""
         if entity not in self.styled:
             k = int(values.shape[1])
-            if names or k > 1:
-                # Distinct hues per column, and shifted per entity so that two entities in
-                # one plot do not share colours.
-                shift = 3 * len(self.styled)
+            if k > 1:
+                # Distinct hues per column, shifted by a hash of the entity (the same in every
+                # process writing parts of one recording) so that entities sharing a plot
+                # rarely share colours. One column keeps the viewer's colour per entity.
+                shift = zlib.crc32(entity.encode())
                 colors = [SERIES_COLORS[(shift + i) % len(SERIES_COLORS)] for i in range(k)]
                 self.stream.log(entity, rr.SeriesLines(names=_legend(entity, names) or None,
                                                        colors=colors), static=True)  # fmt: skip
+            elif names:
+                self.stream.log(entity, rr.SeriesLines(names=_legend(entity, names)),
+                                static=True)  # fmt: skip
             self.styled.add(entity)
             self.series_entities.setdefault(entity, k)
         column = values[:, 0] if values.shape[1] == 1 else values
