@@ -20,6 +20,16 @@ import numpy as np
 
 from replay.sources.writer import McapWriter
 
+SHARED_RECORDINGS = [
+    "ros1/embag_test.bag", "ros1/evo_tf_example.bag", "ros1/ica_op-office-2017-11-02-14-57-39.bag",
+    "ros1/robot_localization_test1.bag", "ros1/ros_numpy_test.bag",
+    "ros1/rosbagjs_example-lz4.bag", "indoor/cupoch_Mapping1.bag",
+    "indoor/ica_sonar_filter_test.bag", "indoor/oko_slam_real_data_lidarandodom1.bag",
+    "ros2/evo_tf_example_ros2_sqlite3", "ros2/rosbag2_cdr_test_mcap",
+    "ros2/rosbag2_talker_sqlite3", "mcap/keelson_test_protobuf.mcap",
+]
+"""Every recording in ../shared/recordings (relative to it)."""
+
 WALL_START_NS = 1_778_234_400 * 1_000_000_000  # 2026-05-08 10:00:00 UTC
 SIM_START_NS = 900 * 1_000_000_000  # 00:15 after the simulator started
 DURATION_S = 5.0

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from scenes import SHARED_RECORDINGS
 
 from replay.cli import main
 from replay.plain import plain
@@ -17,14 +18,7 @@ from replay.sources import open_recording
 
 pytestmark = pytest.mark.shared
 
-RECORDINGS = [
-    "ros1/embag_test.bag", "ros1/evo_tf_example.bag", "ros1/ica_op-office-2017-11-02-14-57-39.bag",
-    "ros1/robot_localization_test1.bag", "ros1/ros_numpy_test.bag",
-    "ros1/rosbagjs_example-lz4.bag", "indoor/cupoch_Mapping1.bag",
-    "indoor/ica_sonar_filter_test.bag", "indoor/oko_slam_real_data_lidarandodom1.bag",
-    "ros2/evo_tf_example_ros2_sqlite3", "ros2/rosbag2_cdr_test_mcap",
-    "ros2/rosbag2_talker_sqlite3", "mcap/keelson_test_protobuf.mcap",
-]
+RECORDINGS = SHARED_RECORDINGS
 TARGETS = [("mcap", "out.mcap", []), ("bag", "out.bag", []), ("ros2", "out_db3", []),
            ("ros2", "out_mcap", ["--storage", "mcap"])]
 SAMPLE = 20

@@ -8,20 +8,14 @@ from pathlib import Path
 
 import pytest
 from rrd_helpers import child_frame_owners, load_rrd
+from scenes import SHARED_RECORDINGS
 
 from replay.rerun_sink import topic_entity
 from replay.sources import open_recording
 from replay.tf_links import TF_TYPES
 from replay.viewing import view_recording
 
-SHARED = [
-    "ros1/embag_test.bag", "ros1/evo_tf_example.bag", "ros1/ica_op-office-2017-11-02-14-57-39.bag",
-    "ros1/robot_localization_test1.bag", "ros1/ros_numpy_test.bag",
-    "ros1/rosbagjs_example-lz4.bag", "indoor/cupoch_Mapping1.bag",
-    "indoor/ica_sonar_filter_test.bag", "indoor/oko_slam_real_data_lidarandodom1.bag",
-    "ros2/evo_tf_example_ros2_sqlite3", "ros2/rosbag2_cdr_test_mcap",
-    "ros2/rosbag2_talker_sqlite3", "mcap/keelson_test_protobuf.mcap",
-]
+SHARED = SHARED_RECORDINGS
 NOT_SHOWN = re.compile(r"^not shown: (\d+) topics? ")
 
 
