@@ -3,12 +3,22 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 
-.PHONY: install demo test lint bench clean
+.PHONY: install install-test demo test lint bench clean
 
+# What the product needs (no test tools, no Ray): `make demo` and the CLI.
 $(STAMP): pyproject.toml constraints.txt Makefile
+	@echo "make: creating $(VENV)/ and installing fusion-replay with its dependencies (torch CPU, rerun, ...): a few minutes the first time"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -c constraints.txt -e .
+	touch $(STAMP)
+	@echo "make: installed; run the CLI as $(BIN)/fusion-replay (or 'source $(BIN)/activate', then fusion-replay)"
+
+# The test suite's tools and reference implementations, and Ray for `compare --executor ray`.
+$(TEST_STAMP): $(STAMP)
+	@echo "make: installing the test tools and the reference implementations (pytest, ruff, mypy, motmetrics, pycocotools, TrackEval, evo, Ray)"
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,ray]'
 	@# TrackEval is a test-only reference; its PyPI metadata asks for opencv-python, which would
 	@# overwrite the headless build, so it goes in without dependencies (numpy, scipy are here).
@@ -17,21 +27,23 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 	@# natsort… for its CLI and plots, while evo.core and evo.tools.file_interface need only
 	@# numpy, scipy and rosbags, which are here.
 	$(BIN)/python -m pip install -q --no-deps 'evo==1.38.1'
-	touch $(STAMP)
+	touch $(TEST_STAMP)
 
 install: $(STAMP)
+
+install-test: $(TEST_STAMP)
 
 demo: install
 	$(BIN)/fusion-replay demo --out out/demo
 
-lint: install
+lint: install-test
 	$(BIN)/ruff check replay fusion metrics tests benchmarks examples
 	$(BIN)/mypy
 
-test: install lint
+test: install-test lint
 	$(BIN)/python -m pytest -q
 
-bench: install
+bench: install-test
 	$(BIN)/python benchmarks/decode.py
 
 clean:
