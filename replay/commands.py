@@ -37,6 +37,10 @@ def _salvage_option(func: Any) -> Any:
 
 def _timeline_options(func: Any) -> Any:
     func = click.option(
+        "--decimate-clouds", "cloud_stride", type=click.IntRange(min=1), default=1,
+        metavar="N", help="Log every N-th point of point clouds (smaller .rrd files).",
+    )(func)
+    func = click.option(
         "--attach", multiple=True, metavar="FRAME=PARENT",
         help="Place a frame the TF tree does not link below PARENT (identity; repeatable).",
     )(func)
@@ -281,6 +285,7 @@ def view(
     timeline: str | None,
     stamp_tolerance: float | None,
     attach: Sequence[str],
+    cloud_stride: int,
     salvage: bool,
 ) -> None:
     """Log a raw recording to Rerun (headless with --rrd, or a live viewer)."""
@@ -300,6 +305,7 @@ def view(
             timeline=timeline,
             stamp_tolerance_s=stamp_tolerance,
             attach=parse_attach(attach),
+            cloud_stride=cloud_stride,
         )
         if salvage:
             report_salvage(rec)

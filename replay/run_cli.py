@@ -154,6 +154,7 @@ def run_pipeline_cli(
     stamp_tolerance_s: float | None = None,
     attach: Sequence[StaticTransform] = (),
     scans_mcap: bool = False,
+    cloud_stride: int = 1,
 ) -> None:
     """What ``fusion-replay run`` does (outputs are written under temporary names first)."""
     import click
@@ -183,7 +184,7 @@ def run_pipeline_cli(
             sink = RerunSink(rrd_path=partial_rrd, spawn=spawn, connect_url=connect_url,
                              serve_web=serve_web, recording_id=pipeline.name,
                              application_id=application_id("run", pipeline.name),
-                             timelines=timelines)  # fmt: skip
+                             timelines=timelines, cloud_stride=cloud_stride)  # fmt: skip
             sink.log_static_transforms(attach)
         rows: list[dict[str, Any]] = []
         interrupted = False

@@ -56,6 +56,7 @@ def view_recording(
     timeline: str | None = None,
     stamp_tolerance_s: float | None = None,
     attach: Sequence[StaticTransform] = (),
+    cloud_stride: int = 1,
 ) -> str:
     """Log every message of ``rec`` (in log-time order); returns what to tell the user: notices
     (clocks, TF, what was not shown), one per line, then a one-line summary.
@@ -92,7 +93,7 @@ def view_recording(
     label = " + ".join(p.name for p in rec.paths)
     sink = RerunSink(rrd_path=partial, spawn=spawn, connect_url=connect_url, serve_web=serve_web,
                      application_id=application_id("view", label), recording_id=label,
-                     timelines=timelines)
+                     timelines=timelines, cloud_stride=cloud_stride)
     interrupted = False
     try:
         sink.declare_tf((e.parent, e.child) for e in edges)

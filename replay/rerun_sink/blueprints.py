@@ -56,8 +56,8 @@ UNIT_SUFFIXES: tuple[tuple[str, str], ...] = (
 )
 """Entity-name suffixes and the unit they mean (longest first)."""
 
-MAX_PLOTS = 6
-"""Series views at most in the default layout (the rest share an "other" view)."""
+MAX_PLOTS = 8
+"""Series views in the default layout (tabs), unless there are more units than that."""
 
 
 def series_unit(entity: str) -> str | None:
@@ -70,20 +70,29 @@ def series_unit(entity: str) -> str | None:
 
 
 def series_groups(series_entities: Sequence[str]) -> list[tuple[str, list[str]]]:
-    """Plots for the series: one per unit, one per topic for series without a unit (a
-    generic message's fields), the smallest groups merged into ``other`` beyond
-    :data:`MAX_PLOTS`."""
-    groups: dict[str, list[str]] = {}
+    """Plots for the series: one per unit, then one per topic for series without a unit (a
+    generic message's fields); beyond :data:`MAX_PLOTS` the smallest unitless groups share an
+    ``other`` plot (units are never mixed in one)."""
+    by_unit: dict[str, list[str]] = {}
+    unitless: dict[str, list[str]] = {}
     for e in sorted(series_entities):
         unit = series_unit(e)
-        key = unit if unit is not None else e.rsplit("/", 1)[0].removeprefix("topics/") or e
-        groups.setdefault(key, []).append(e)
-    ordered = sorted(groups.items(), key=lambda kv: (-len(kv[1]), kv[0]))
-    if len(ordered) <= MAX_PLOTS:
-        return ordered
-    head = ordered[: MAX_PLOTS - 1]
-    rest = [e for _, es in ordered[MAX_PLOTS - 1:] for e in es]
-    return [*head, ("other", rest)]
+        if unit is not None:
+            by_unit.setdefault(unit, []).append(e)
+        else:
+            key = e.rsplit("/", 1)[0].removeprefix("topics/") or e
+            unitless.setdefault(key, []).append(e)
+
+    def order(groups: dict[str, list[str]]) -> list[tuple[str, list[str]]]:
+        return sorted(groups.items(), key=lambda kv: (-len(kv[1]), kv[0]))
+
+    out = order(by_unit)
+    rest = order(unitless)
+    room = max(MAX_PLOTS - len(out), 1)
+    if len(rest) <= room:
+        return out + rest
+    merged = [e for _, es in rest[room - 1:] for e in es]
+    return [*out, *rest[: room - 1], ("other", merged)]
 
 
 def _plot_views(series_entities: Sequence[str]) -> list[rrb.View]:

@@ -60,6 +60,8 @@ class RerunSink:
             message at once) with a live viewer.
         timelines: ``both`` (``log_time`` and ``stamp``), ``log`` or ``stamp``: the timelines
             messages and products are logged on (the ``frame`` sequence in every case).
+        cloud_stride: Log every n-th point of point clouds (raw and products), to keep
+            ``.rrd`` files of dense depth cameras small; 1 logs every point.
     """
 
     def __init__(
@@ -74,6 +76,7 @@ class RerunSink:
         prefix: str = "",
         batch_rows: int | None = None,
         timelines: str = "both",
+        cloud_stride: int = 1,
     ) -> None:
         if rrd_path is None and not spawn and connect_url is None and not serve_web:
             raise RerunSinkError(
@@ -83,6 +86,8 @@ class RerunSink:
         rows = batch_rows if batch_rows is not None else (1 if live else 64)
         if rows < 1:
             raise RerunSinkError(f"batch_rows must be at least 1, not {batch_rows}")
+        if cloud_stride < 1:
+            raise RerunSinkError(f"cloud_stride must be at least 1, not {cloud_stride}")
         if timelines not in TIMELINE_MODES:
             raise RerunSinkError(
                 f"timelines {timelines!r}: expected one of {', '.join(TIMELINE_MODES)}"
@@ -124,6 +129,7 @@ class RerunSink:
             batch_rows=rows,
             series_rows=LIVE_SERIES_FLUSH_ROWS if live else SERIES_FLUSH_ROWS,
             timelines=timelines,
+            cloud_stride=cloud_stride,
         )
         self._prefix = prefix.strip("/")
 

@@ -256,6 +256,8 @@ class SinkStream:
     """Entities holding 2D images: kept out of 3D views, each shown in a 2D view."""
     batch_rows: int = 1
     series_rows: int = 4096
+    cloud_stride: int = 1
+    """Point clouds keep every n-th point (``--decimate-clouds``; 1 keeps them whole)."""
     rows: dict[tuple[str, str], _Rows] = field(default_factory=dict)
     styled: set[str] = field(default_factory=set)
     series_entities: dict[str, int] = field(default_factory=dict)
@@ -444,7 +446,11 @@ class SinkStream:
             self.stream.log(entity, rr.Points3D(pts))
 
     def points(self, entity: str, frame_id: str, pts: F32, colors: U8 | None) -> None:
+        """A point cloud (every ``cloud_stride``-th point) in its frame."""
         self.ensure_frame(entity, frame_id)
+        if self.cloud_stride > 1:
+            pts = pts[:: self.cloud_stride]
+            colors = colors[:: self.cloud_stride] if colors is not None else None
         self.stream.log(entity, rr.Points3D(pts, colors=colors))
 
     def cone(
