@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 
 # The test suite's tools and reference implementations, and Ray for `compare --executor ray`.
 $(TEST_STAMP): $(STAMP)
-	@echo "make: installing the test tools and the reference implementations (pytest, ruff, mypy, motmetrics, pycocotools, TrackEval, evo, Ray)"
+	@echo "make: installing the test tools and the reference implementations (pytest, ruff, mypy, motmetrics, pycocotools, TrackEval, evo, boxmot, Ray)"
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,ray]'
 	@# TrackEval is a test-only reference; its PyPI metadata asks for opencv-python, which would
 	@# overwrite the headless build, so it goes in without dependencies (numpy, scipy are here).
@@ -27,6 +27,9 @@ $(TEST_STAMP): $(STAMP)
 	@# natsort… for its CLI and plots, while evo.core and evo.tools.file_interface need only
 	@# numpy, scipy and rosbags, which are here.
 	$(BIN)/python -m pip install -q --no-deps 'evo==1.38.1'
+	@# boxmot (ByteTrack/OC-SORT parity): its metadata pulls opencv-python, torchvision and timm;
+	@# the two trackers import with what the test extra already brings (lapx, rich, filterpy).
+	$(BIN)/python -m pip install -q --no-deps 'boxmot==25.0.0'
 	touch $(TEST_STAMP)
 
 install: $(STAMP)

@@ -38,6 +38,12 @@ BUILTIN: Mapping[str, str] = {
     "box_match": "fusion.box_match:BoxMatchModule",
     "ds_fusion": "fusion.ds_fusion:DSFusionModule",
     "detector": "fusion.detector:DetectorModule",
+    "sort": "fusion.trackers.modules:SortModule",
+    "ocsort": "fusion.trackers.modules:OcSortModule",
+    "bytetrack": "fusion.trackers.modules:ByteTrackModule",
+    "deepsort": "fusion.trackers.modules:DeepSortModule",
+    "ukf_deepsort": "fusion.trackers.modules:UkfDeepSortModule",
+    "ab3dmot": "fusion.trackers.modules:Ab3dmotModule",
 }
 
 
