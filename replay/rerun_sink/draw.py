@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 import rerun as rr
 
-from replay.rerun_sink.stream import SinkStream, _quat_matrix, _quat_rotate_x
+from replay.rerun_sink.stream import TRAJECTORY, SinkStream, _quat_matrix, _quat_rotate_x
 
 __all__ = [
     "TRAJECTORY",
@@ -27,34 +27,14 @@ __all__ = [
 
 F64 = npt.NDArray[np.float64]
 
-TRAJECTORY = "trajectory"
-"""The child entity of a pose topic that holds its path (one segment per message)."""
-
-_TRAIL_COLOR = (255, 190, 40)
 UNKNOWN_VARIANCE_M2 = 1e3
 """Position variances at or above this are read as "not estimated"."""
 
 
 def trajectory(out: SinkStream, entity: str, *, frame_id: str,
                position_m: Sequence[float]) -> None:  # fmt: skip
-    """Extend the path of ``entity`` by a segment to ``position_m`` (in ``frame_id``).
-
-    The blueprint shows ``<entity>/trajectory`` with all its history up to the time cursor,
-    so the line grows as the replay advances and shrinks when stepping back, from one segment
-    per message (not the whole path again at every message)."""
-    path = f"{entity}/{TRAJECTORY}"
-    p = (float(position_m[0]), float(position_m[1]), float(position_m[2]))
-    if not all(math.isfinite(v) for v in p):
-        return
-    key = f"{path}@{frame_id}"
-    prev = out.trails.get(key)
-    out.trails[key] = p
-    out.ensure_frame(path, frame_id)
-    out.trajectory_entities.add(path)
-    if prev is None:
-        return
-    out.stream.log(path, rr.LineStrips3D([[prev, p]], colors=[_TRAIL_COLOR],
-                                         radii=rr.Radius.ui_points(2.0)))  # fmt: skip
+    """Extend the growing path of ``entity`` (see :meth:`SinkStream.trajectory`)."""
+    out.trajectory(entity, frame_id=frame_id, position_m=position_m)
 
 
 def covariance_ellipsoid(

@@ -58,6 +58,13 @@ F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
 
 _CONE_SEGMENTS = 16
+TRAJECTORY = "trajectory"
+"""The child entity of a pose topic that holds its path (one segment per message)."""
+_TRAIL_COLOR = (255, 190, 40)
+FRAME_AXES_M = 0.2
+"""Length of the axes drawn for every TF frame."""
+TF_PATH_MIN_M = 0.01
+"""A dynamic TF frame's path is drawn once it has moved this far from where it started."""
 SERIES_COLORS: tuple[tuple[int, int, int], ...] = (
     (230, 75, 60), (70, 170, 70), (60, 120, 230), (240, 170, 30), (160, 90, 220),
     (30, 190, 200), (220, 90, 160), (140, 140, 140), (180, 200, 60),
@@ -267,6 +274,8 @@ class SinkStream:
     trajectory_entities: set[str] = field(default_factory=set)
     geo_entities: set[str] = field(default_factory=set)
     """Entities holding ``GeoPoints`` (shown in a map view)."""
+    tf_first: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    """The first translation of every dynamic TF child (its path starts there)."""
     last_text: dict[str, str] = field(default_factory=dict)
     """The last text logged per entity by converters that log text only when it changes."""
     """Entities drawn with all their history up to the time cursor (growing lines)."""
@@ -362,7 +371,11 @@ class SinkStream:
             ),
             static=static,
         )
+        if child not in self.tf_parents:
+            self._frame_axes(child)
         self.tf_parents[child] = parent
+        if not static:
+            self._tf_path(parent, child, translation_m)
         if child in self.tf_rooted:
             # No longer a root: drop its static link to the entity root. (Only where the tree
             # was not declared up front, see RerunSink.declare_tf; the viewer may still see
@@ -377,6 +390,51 @@ class SinkStream:
                 static=True,
             )
             self.tf_rooted.add(parent)
+
+    def _frame_axes(self, frame: str) -> None:
+        """The frame's axes (x red, y green, z blue, 0.2 m), once, at ``tf_axes/<frame>``."""
+        length = FRAME_AXES_M
+        self.stream.log(
+            "tf_axes/" + rr.escape_entity_path_part(frame),
+            rr.CoordinateFrame(frame),
+            rr.Arrows3D(origins=np.zeros((3, 3)), vectors=np.eye(3) * length,
+                        colors=[(230, 60, 60), (60, 200, 60), (60, 110, 240)],
+                        labels=[frame, "", ""], show_labels=False),
+            static=True,
+        )
+
+    def _tf_path(self, parent: str, child: str, translation_m: Sequence[float]) -> None:
+        """The path of a moving frame in its parent (``tf_paths/<child>/trajectory``), drawn
+        once it has moved more than :data:`TF_PATH_MIN_M` (a joint turning in place has none)."""
+        entity = "tf_paths/" + rr.escape_entity_path_part(child)
+        p = tuple(float(v) for v in translation_m)
+        first = self.tf_first.setdefault(child, p)
+        key = f"{entity}/trajectory@{parent}"
+        if key not in self.trails:
+            if math.dist(first, p) <= TF_PATH_MIN_M:
+                return
+            self.trails[key] = (first[0], first[1], first[2])
+        self.trajectory(entity, frame_id=parent, position_m=p)
+
+    def trajectory(self, entity: str, *, frame_id: str, position_m: Sequence[float]) -> None:
+        """Extend the path of ``entity`` by a segment to ``position_m`` (in ``frame_id``).
+
+        The blueprint shows ``<entity>/trajectory`` with all its history up to the time
+        cursor, so the line grows as the replay advances and shrinks when stepping back, from
+        one segment per message (not the whole path again at every message)."""
+        path = f"{entity}/{TRAJECTORY}"
+        p = (float(position_m[0]), float(position_m[1]), float(position_m[2]))
+        if not all(math.isfinite(v) for v in p):
+            return
+        key = f"{path}@{frame_id}"
+        prev = self.trails.get(key)
+        self.trails[key] = p
+        self.ensure_frame(path, frame_id)
+        self.trajectory_entities.add(path)
+        if prev is None:
+            return
+        self.stream.log(path, rr.LineStrips3D([[prev, p]], colors=[_TRAIL_COLOR],
+                                              radii=rr.Radius.ui_points(2.0)))  # fmt: skip
 
     def has_parent(self, frame: str) -> bool:
         """Whether ``frame`` is a child in the TF tree (logged or declared)."""

@@ -158,3 +158,29 @@ def test_attach_needs_two_frames(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert code == 2
     assert "--attach 'laser': expected FRAME=PARENT" in capsys.readouterr().err
     assert not (tmp_path / "x.rrd").exists()
+
+
+def test_tf_frames_have_axes_and_moving_frames_a_path(nav2: tuple[Path, Path, str]) -> None:
+    _mcap, rrd, _summary = nav2
+    e = load_rrd(rrd)
+    for frame in ("odom", "base_footprint", "oakd_link", "rplidar_link"):
+        axes = e[f"/tf_axes/{frame}"]
+        assert axes.static["CoordinateFrame:frame"] == [[frame]]
+        np.testing.assert_allclose(axes.static["Arrows3D:vectors"][0], np.eye(3) * 0.2)
+    path = e["/tf_paths/base_footprint/trajectory"]
+    assert path.rows("CoordinateFrame:frame") == [["odom"]]
+    assert len(path.rows("LineStrips3D:strips")) == 49  # 50 poses on /tf, the first is the start
+    assert "/tf_paths/oakd_link/trajectory" not in e  # static: no path
+
+
+@pytest.mark.shared
+def test_a_tf_only_bag_shows_its_path(shared_dir: Path, tmp_path: Path) -> None:
+    """The evo example bag holds nothing but TF: the robot's path is drawn from it."""
+    rrd = tmp_path / "evo.rrd"
+    assert main(["view", str(shared_dir / "ros1" / "evo_tf_example.bag"), "--rrd", str(rrd)]) == 0
+    e = load_rrd(rrd)
+    strips = e["/tf_paths/base_footprint/trajectory"].rows("LineStrips3D:strips")
+    assert len(strips) > 400  # of 517 samples (the robot stands still at first)
+    with open_recording(shared_dir / "ros1" / "evo_tf_example.bag") as rec:
+        last = list(rec.messages(topics=["/tf"]))[-1].data.transforms[0].transform.translation
+    np.testing.assert_allclose(strips[-1][0][1], [last.x, last.y, last.z], atol=1e-6)

@@ -62,11 +62,14 @@ def render(viewer: Any, rrd: Path, png: Path, *, timeline: str | None = None,
 
     logs = viewer.get_logs()
     after = logs[-1].sequence if logs else None
-    viewer.open(str(rrd.resolve()))
+    before = {r.store_id for r in viewer.get_state().recordings}
+    opened = set(viewer.open(str(rrd.resolve())).store_ids)
     deadline = time.monotonic() + wait_s
     while True:
         state = viewer.get_state()
-        rec = next((r for r in state.recordings if r.timelines), None)
+        ours = [r for r in state.recordings
+                if (r.store_id in opened if opened else r.store_id not in before)]
+        rec = next((r for r in ours if r.timelines), None)
         if rec is not None and not state.loading:
             break
         if time.monotonic() > deadline:
@@ -75,16 +78,17 @@ def render(viewer: Any, rrd: Path, png: Path, *, timeline: str | None = None,
     name = timeline or rec.current_timeline or rec.timelines[0].name
     tl = next(t for t in rec.timelines if t.name == name)
     if tl.time_type == "sequence":
-        viewer.set_time(tl.name, sequence=tl.end, play_state="paused")
+        viewer.set_time(tl.name, sequence=tl.end, play_state="paused", recording=rec.store_id)
     else:
-        viewer.set_time(tl.name, timestamp=np.datetime64(tl.end, "ns"), play_state="paused")
+        viewer.set_time(tl.name, timestamp=np.datetime64(tl.end, "ns"), play_state="paused",
+                        recording=rec.store_id)
     time.sleep(1.0)  # a few frames painted at that time
     viewer.save_screenshot(str(png.resolve()))
     state = viewer.get_state()
     errors = [e.message for e in viewer.get_logs(after_sequence=after) if e.level == "ERROR"]
     errors += [f"{v.name}: {r.summary}" for v in state.views for r in v.reports
                if r.severity == "error"]
-    graph = viewer.get_transform_graph(frame_filter="all")
+    graph = viewer.get_transform_graph(rec.store_id, frame_filter="all")
     viewer.close("all")
     return Rendered(timelines={t.name: (t.start, t.end) for t in rec.timelines},
                     errors=errors, graph=graph)
