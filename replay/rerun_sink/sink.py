@@ -120,6 +120,9 @@ class RerunSink:
                 rr.serve_web_viewer(connect_to=self.serve_uri, open_browser=False)
         except (OSError, RuntimeError, ValueError) as err:
             raise RerunSinkError(f"cannot open the Rerun output: {err}") from err
+        # Rerun keeps the times set on a thread per recording id: an earlier sink of the same
+        # ids in this thread would otherwise lend its times (a "stamp" on a log-only sink).
+        stream.reset_time()
         # Our own `log_time` (the recording's) replaces Rerun's wall-clock one of that name.
         stream.set_log_time_enabled(False)
         stream.set_log_tick_enabled(False)

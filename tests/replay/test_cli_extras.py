@@ -69,3 +69,18 @@ def test_spawn_finds_the_viewer_beside_the_cli() -> None:
     starts without the environment on PATH."""
     beside = Path(sys.executable).with_name("rerun")
     assert beside.exists() and viewer_executable() == str(beside)
+
+
+def test_sinks_of_one_recording_id_do_not_share_times(tmp_path: Path) -> None:
+    """Rerun keeps the times set on a thread per recording id; a second sink of the same ids
+    (the same recording viewed twice in one process) must not inherit the first's stamp."""
+    from replay.products import Text
+
+    for mode in ("both", "log"):
+        with RerunSink(rrd_path=tmp_path / f"{mode}.rrd", recording_id="same",
+                       timelines=mode) as sink:  # fmt: skip
+            sink.set_frame(0, stamp_ns=5_000_000_000, log_time_ns=7_000_000_000)
+            sink.log_product("t", Text(stamp_ns=5_000_000_000, text="x"), frame_index=0,
+                             stamp_ns=5_000_000_000)
+    assert load_rrd(tmp_path / "both.rrd")["/t"].timelines == {"stamp", "log_time", "frame"}
+    assert load_rrd(tmp_path / "log.rrd")["/t"].timelines == {"log_time", "frame"}

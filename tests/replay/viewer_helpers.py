@@ -4,8 +4,11 @@ back its own log — so a test sees what a user would, errors included."""
 
 from __future__ import annotations
 
+import os
+import shutil
 import socket
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -42,16 +45,30 @@ def headless_viewer() -> Iterator[Any]:
     exe = Path(sys.executable).with_name("rerun")
     if not exe.exists():
         pytest.skip("no rerun viewer beside this Python")
+    # The viewer keeps layouts and time cursors per application and recording in its data
+    # folder: a fresh one per test, so that nothing from earlier sessions shows up.
+    home = tempfile.mkdtemp(prefix="rerun-viewer-")
+    saved = {k: os.environ.get(k) for k in ("XDG_DATA_HOME", "XDG_CONFIG_HOME")}
+    os.environ["XDG_DATA_HOME"] = os.path.join(home, "data")
+    os.environ["XDG_CONFIG_HOME"] = os.path.join(home, "config")
     try:
         viewer = ViewerClient.spawn(headless=True, port=_free_port(), executable_path=str(exe),
                                     hide_welcome_screen=True)  # fmt: skip
         viewer.get_state()
     except (RuntimeError, OSError, TimeoutError) as err:
+        shutil.rmtree(home, ignore_errors=True)
         pytest.skip(f"the viewer does not start here (no graphics adapter?): {err}")
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
     try:
         yield viewer
     finally:
         viewer.quit()
+        shutil.rmtree(home, ignore_errors=True)
 
 
 def render(viewer: Any, rrd: Path, png: Path, *, timeline: str | None = None,
