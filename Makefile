@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 
-.PHONY: install install-test demo test lint bench clean
+.PHONY: install install-test demo test lint bench clean fuzz
 
 # What the product needs (no test tools, no Ray): `make demo` and the CLI.
 $(STAMP): pyproject.toml constraints.txt Makefile
@@ -51,3 +51,9 @@ bench: install-test
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+
+# The fuzz suite for as long as asked (CI runs a few hundred seeded cases in `make test`).
+FUZZ_MINUTES ?= 10
+FUZZ_OUT ?= fuzz-out
+fuzz: install
+	$(BIN)/python tests/replay/fuzz_long.py --minutes $(FUZZ_MINUTES) --out $(FUZZ_OUT)

@@ -16,6 +16,7 @@ import click
 
 from replay.clocks import DEFAULT_STAMP_TOLERANCE_S, clock_report, describe_span, sample_clocks
 from replay.config import load_pipeline
+from replay.errors import WARNING_PREFIX
 from replay.file_facts import file_facts, merge_notes, recording_files, timeline_gaps
 from replay.run_cli import run_pipeline_cli
 from replay.sources import Recording, open_recording
@@ -309,7 +310,10 @@ def view(
         )
         if salvage:
             report_salvage(rec)
-    click.echo(summary, err=True)
+    *notices, last = summary.splitlines()
+    for notice in notices:  # clocks, TF, what was not shown
+        click.echo(f"{WARNING_PREFIX}{notice}", err=True)
+    click.echo(last, err=True)
 
 
 

@@ -7,16 +7,46 @@ its own subclass (``ReplayError`` here, ``fusion.errors.FusionError``,
 
 from __future__ import annotations
 
+import re
+
 __all__ = [
+    "WARNING_PREFIX",
     "ConfigError",
     "FusionReplayError",
     "ModuleConfigError",
+    "OutputError",
     "RecordingError",
     "ReplayError",
     "TopicNotFoundError",
     "TransformError",
     "UnknownModuleError",
+    "brief",
+    "one_line",
 ]
+
+
+WARNING_PREFIX = "fusion-replay: warning: "
+"""How the CLI starts a line that warns (the command goes on; errors start
+``fusion-replay: error:``)."""
+
+_BREAKS = re.compile(r"\s*[\r\n]+\s*")
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line: line breaks become a space, and any other character that is not
+    printable (a vertical tab, a file separator, U+2028…, which ``str.splitlines`` and
+    terminals also break on) is written as an escape."""
+    text = _BREAKS.sub(" ", text).strip()
+    if text.isprintable():
+        return text
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
+
+
+def brief(err: BaseException, limit: int = 200) -> str:
+    """A third-party error's message on one line and at most ``limit`` characters (a schema
+    parser may quote a whole schema), or its class name when it has none."""
+    text = one_line(str(err)) or type(err).__name__
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 def _restore(cls: type[FusionReplayError], message: str, state: dict[str, object]) -> Exception:
@@ -47,10 +77,10 @@ class RecordingError(ReplayError):
 
     def __init__(self, path: object, reason: str, *, offset: int | None = None) -> None:
         self.path = str(path)
-        self.reason = reason
+        self.reason = one_line(reason)
         self.offset = offset
         where = f" at byte {offset}" if offset is not None else ""
-        super().__init__(f"{self.path}{where}: {reason}")
+        super().__init__(f"{self.path}{where}: {self.reason}")
 
 
 class TopicNotFoundError(RecordingError):
@@ -71,6 +101,15 @@ class ConfigError(ReplayError):
         super().__init__(f"{self.source}: {key}: {reason}")
 
 
+class OutputError(ReplayError):
+    """An output (file or folder) cannot be written: names the path and why."""
+
+    def __init__(self, path: object, reason: str) -> None:
+        self.path = str(path)
+        self.reason = reason
+        super().__init__(f"{self.path}: {reason}")
+
+
 class TransformError(ReplayError):
     """A transform lookup failed (unknown frame, no path, extrapolation beyond tolerance)."""
 
@@ -84,6 +123,7 @@ class ModuleConfigError(ReplayError):
     def __init__(self, module: str, key: str, reason: str) -> None:
         self.module = module
         self.key = key
+        self.reason = reason
         super().__init__(f"module {module!r}: {key}: {reason}")
 
 

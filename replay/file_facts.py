@@ -94,77 +94,123 @@ def _gaps(spans: list[tuple[int, int]], gap_ns: int) -> list[Gap]:
 
 
 def _mcap(path: Path, facts: FileFacts, gap_ns: int) -> None:
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+    """Chunks, compression, messages and span from the summary (footer → chunk indexes →
+    each chunk's header, and the statistics), every length checked by the project's record
+    parsers: a file without an intact summary leaves ``indexed`` false."""
+    import mmap
 
+    from replay.sources.mcap_records import (
+        FOOTER,
+        MAGIC,
+        OP_CHUNK,
+        OP_CHUNK_INDEX,
+        OP_FOOTER,
+        OP_STATISTICS,
+        REC,
+        McapDamageError,
+        parse_chunk,
+        parse_chunk_index,
+        records,
+    )
+
+    stats = struct.Struct("<QHIIIIQQ")
     try:
-        with path.open("rb") as f:
-            summary = make_reader(f).get_summary()
-    except (McapError, OSError, ValueError, struct.error):
-        summary = None
-    if summary is None:
+        with (path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m,
+              memoryview(m) as buf):
+            size = len(buf)
+            tail = size - len(MAGIC) - 9 - FOOTER.size
+            if tail < len(MAGIC) or buf[size - len(MAGIC):] != MAGIC:
+                facts.indexed = False
+                return
+            op, _length = REC.unpack_from(buf, tail)
+            summary_start = FOOTER.unpack_from(buf, tail + 9)[0] if op == OP_FOOTER else 0
+            if not len(MAGIC) < summary_start <= tail:
+                facts.indexed = False
+                return
+            spans: list[tuple[int, int]] = []
+            for op, start, stop in records(buf, summary_start, tail):
+                if op == OP_CHUNK_INDEX:
+                    index = parse_chunk_index(buf, start, stop)
+                    spans.append((index.start_ns, index.end_ns))
+                    at = index.offset
+                    if at + 9 > size or buf[at] != OP_CHUNK:
+                        raise McapDamageError(start, "a chunk index points to no chunk")
+                    (length,) = struct.unpack_from("<Q", buf, at + 1)
+                    kind = parse_chunk(buf, at + 9, min(at + 9 + length, size)).compression
+                    kind = kind or "none"
+                    facts.compression[kind] = facts.compression.get(kind, 0) + 1
+                elif op == OP_STATISTICS and stop - start >= stats.size:
+                    count, *_rest, first, last = stats.unpack_from(buf, start)
+                    facts.messages = int(count)
+                    if count:
+                        facts.start_ns, facts.end_ns = int(first), int(last)
+    except (McapDamageError, OSError, ValueError, struct.error):
+        facts.compression.clear()
+        facts.messages = facts.start_ns = facts.end_ns = None
         facts.indexed = False
         return
-    chunks = summary.chunk_indexes
-    facts.chunks = len(chunks)
-    for c in chunks:
-        kind = c.compression or "none"
-        facts.compression[kind] = facts.compression.get(kind, 0) + 1
-    stats = summary.statistics
-    if stats is not None:
-        facts.messages = int(stats.message_count)
-        if stats.message_count:
-            facts.start_ns, facts.end_ns = stats.message_start_time, stats.message_end_time
-    facts.gaps = _gaps([(c.message_start_time, c.message_end_time) for c in chunks], gap_ns)
-
-
-def _ros1_chunk_compression(f: Any, pos: int) -> str:
-    f.seek(pos)
-    head = f.read(4)
-    if len(head) < 4:
-        return "?"
-    (length,) = struct.unpack("<i", head)
-    data = f.read(max(0, min(length, 4096)))
-    i = 0
-    while i + 4 <= len(data):
-        (n,) = struct.unpack_from("<i", data, i)
-        name, _, value = data[i + 4:i + 4 + n].partition(b"=")
-        if name == b"compression":
-            return str(value.decode("ascii", "replace"))
-        i += 4 + n
-    return "?"
+    facts.chunks = len(spans)
+    facts.gaps = _gaps(spans, gap_ns)
 
 
 def _ros1(path: Path, facts: FileFacts, gap_ns: int) -> None:
-    from rosbags.rosbag1 import Reader, ReaderError
+    """Chunks, compression, messages and span from the bag's index (bag header → chunk info
+    records → each chunk's header), read with the project's bounds-checked record reader: a
+    damaged index leaves ``indexed`` false (``info --salvage`` or ``reindex`` read the rest)."""
+    import mmap
+
+    from replay.sources.ros1_records import (
+        OP_BAGHEADER,
+        OP_CHUNK,
+        OP_CHUNK_INFO,
+        ROS1_MAGIC,
+        DamageError,
+        read_record,
+    )
 
     try:
-        reader = Reader(path)
-        reader.open()
-    except (ReaderError, struct.error, ValueError, EOFError, OSError):
+        with (path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m,
+              memoryview(m) as buf):
+            size = len(buf)
+            header = read_record(buf, len(ROS1_MAGIC), size)
+            index_pos = header.u64("index_pos") if header.op == OP_BAGHEADER else 0
+            if not header.end <= index_pos < size:
+                facts.indexed = False
+                return
+            spans: list[tuple[int, int]] = []
+            pos, messages = index_pos, 0
+            while pos < size:
+                rec = read_record(buf, pos, size)
+                if rec.end > size:
+                    raise DamageError(pos, "an index record runs past the end")
+                if rec.op == OP_CHUNK_INFO:
+                    spans.append((rec.time("start_time"), rec.time("end_time")))
+                    messages += sum(
+                        int.from_bytes(buf[i + 4:i + 8], "little")
+                        for i in range(rec.data, rec.end - 7, 8)
+                    )
+                    chunk = read_record(buf, rec.u64("chunk_pos"), size)
+                    kind = chunk.text("compression") if chunk.op == OP_CHUNK else "?"
+                    facts.compression[kind] = facts.compression.get(kind, 0) + 1
+                pos = rec.end
+    except (DamageError, OSError, ValueError):
+        facts.compression.clear()
         facts.indexed = False
         return
-    try:
-        infos = list(reader.chunk_infos)
-        facts.chunks = len(infos)
-        facts.messages = sum(sum(ci.connection_counts.values()) for ci in infos)
-        with path.open("rb") as f:
-            for ci in infos:
-                kind = _ros1_chunk_compression(f, ci.pos)
-                facts.compression[kind] = facts.compression.get(kind, 0) + 1
-        if infos:
-            facts.start_ns = min(ci.start_time for ci in infos)
-            facts.end_ns = max(ci.end_time for ci in infos)
-        facts.gaps = _gaps([(ci.start_time, ci.end_time) for ci in infos], gap_ns)
-    finally:
-        reader.close()
+    facts.chunks = len(spans)
+    facts.messages = messages
+    if spans:
+        facts.start_ns = min(s for s, _ in spans)
+        facts.end_ns = max(e for _, e in spans)
+    facts.gaps = _gaps(spans, gap_ns)
 
 
 def _sqlite(path: Path, facts: FileFacts, info: dict[str, Any], gap_ns: int) -> None:
     fmt = str(info.get("compression_format") or "")
     mode = str(info.get("compression_mode") or "")
     facts.compression = {f"{fmt} ({mode.lower()})" if fmt else "none": 1}
-    uri = f"file:{path}?mode=ro"
+    # A plain "file:" URI would cut the name at "#" or "?" and let sqlite create that file.
+    uri = path.resolve().as_uri() + "?mode=ro&immutable=1"
     try:
         con = sqlite3.connect(uri, uri=True)
     except sqlite3.Error:

@@ -16,7 +16,6 @@ Ctrl-C, at a prompt or while frames run, stops the run and keeps what was writte
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -26,7 +25,8 @@ from typing import TYPE_CHECKING, Any
 from replay.artefacts import ArtefactCollector
 from replay.clocks import DEFAULT_STAMP_TOLERANCE_S, choose_timelines, clock_report, sample_clocks
 from replay.config import PipelineConfig
-from replay.errors import ReplayError
+from replay.errors import WARNING_PREFIX, ReplayError
+from replay.outputs import finish, prepare_dir, prepare_file, write_text_atomic
 from replay.products import Scalars
 from replay.rerun_ids import application_id
 from replay.runner import FrameResult, Runner
@@ -42,12 +42,6 @@ __all__ = ["STEP_HELP", "run_pipeline_cli", "scalar_rows", "step_interactively"]
 STEP_HELP = ("Enter/n/→ next · b/← back · NUMBER jump to frame · s SECONDS seek · q quit")
 _NEXT = {"", "n", "next", "\x1b[c", "\x1boc", "j", "+"}
 _BACK = {"b", "back", "p", "\x1b[d", "\x1bod", "k", "-"}
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def scalar_rows(result: FrameResult) -> list[dict[str, Any]]:
@@ -172,15 +166,16 @@ def run_pipeline_cli(
     artefacts: ArtefactCollector | None = None
     try:
         start_ns, end_ns = parse_time(start, recording), parse_time(end, recording)
+        if out is not None:
+            prepare_dir(out)
         if rrd is not None or spawn or connect_url or serve_web:
             from replay.rerun_sink import RerunSink
 
+            if rrd is not None:
+                partial_rrd = prepare_file(rrd)
             timelines, notice = _timelines(recording, pipeline, timeline, stamp_tolerance_s)
             if notice:
-                say(notice)
-            if rrd is not None:
-                rrd.parent.mkdir(parents=True, exist_ok=True)
-                partial_rrd = rrd.with_name(rrd.name + ".partial")
+                say(WARNING_PREFIX + notice)
             sink = RerunSink(rrd_path=partial_rrd, spawn=spawn, connect_url=connect_url,
                              serve_web=serve_web, recording_id=pipeline.name,
                              application_id=application_id("run", pipeline.name),
@@ -217,17 +212,16 @@ def run_pipeline_cli(
             tf_notice = sink.tf_warning()
             sink.close()
             if tf_notice:
-                say(tf_notice)
+                say(WARNING_PREFIX + tf_notice)
         if partial_rrd is not None and rrd is not None:
-            os.replace(partial_rrd, rrd)
+            finish(partial_rrd, rrd)
         if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
             doc = {**summary.as_dict(), "interrupted": interrupted}
-            _write_atomic(out / "summary.json", json.dumps(doc, indent=2) + "\n")
+            write_text_atomic(out / "summary.json", json.dumps(doc, indent=2) + "\n")
             header = "frame,stamp_ns,product,key,value\n"
             body = "".join(f"{r['frame']},{r['stamp_ns']},{r['product']},{r['key']},{r['value']}\n"
                            for r in rows)
-            _write_atomic(out / "scalars.csv", header + body)
+            write_text_atomic(out / "scalars.csv", header + body)
             if artefacts is not None:
                 for path in artefacts.write():
                     say(f"  wrote {path}")
@@ -245,5 +239,5 @@ def run_pipeline_cli(
         if sink is not None:
             sink.close()
         recording.close()
-        if partial_rrd is not None and partial_rrd.exists():
-            partial_rrd.unlink()
+        if partial_rrd is not None:
+            partial_rrd.unlink(missing_ok=True)

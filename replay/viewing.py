@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from replay.clocks import choose_timelines, clock_report, sample_clocks
+from replay.errors import RecordingError
 from replay.rerun_ids import application_id
 from replay.sources import Recording
 from replay.tf import StaticTransform
@@ -75,14 +75,13 @@ def view_recording(
     from tqdm import tqdm
 
     from replay.clocks import DEFAULT_STAMP_TOLERANCE_S
-    from replay.rerun_sink import RerunSink
+    from replay.outputs import finish, prepare_file
+    from replay.rerun_sink import RerunSink, RerunSinkError
 
-    partial = rrd_path.with_name(rrd_path.name + ".partial") if rrd_path is not None else None
-    if rrd_path is not None:
-        rrd_path.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     shown: Counter[str] = Counter()
     skipped: Counter[str] = Counter()
+    unloggable: Counter[str] = Counter()
     selected = [rec.topic(t) for t in topics] if topics else list(rec.topics)
     total = sum(t.count for t in selected)
     tolerance = DEFAULT_STAMP_TOLERANCE_S if stamp_tolerance_s is None else stamp_tolerance_s
@@ -91,9 +90,15 @@ def view_recording(
     timelines, clock_notice = choose_timelines(timeline, report)
     edges = recording_tf_edges(rec)
     label = " + ".join(p.name for p in rec.paths)
-    sink = RerunSink(rrd_path=partial, spawn=spawn, connect_url=connect_url, serve_web=serve_web,
-                     application_id=application_id("view", label), recording_id=label,
-                     timelines=timelines, cloud_stride=cloud_stride)
+    partial = prepare_file(rrd_path) if rrd_path is not None else None
+    try:
+        sink = RerunSink(rrd_path=partial, spawn=spawn, connect_url=connect_url,
+                         serve_web=serve_web, application_id=application_id("view", label),
+                         recording_id=label, timelines=timelines, cloud_stride=cloud_stride)
+    except BaseException:
+        if partial is not None:
+            partial.unlink(missing_ok=True)
+        raise
     interrupted = False
     try:
         sink.declare_tf((e.parent, e.child) for e in edges)
@@ -104,7 +109,17 @@ def view_recording(
                 messages = rec.messages(topics=topics, start=start_ns, end=end_ns)
                 for index, msg in enumerate(messages):
                     sink.set_frame(index, stamp_ns=msg.stamp_ns, log_time_ns=msg.log_time_ns)
-                    if sink.log_message(msg):
+                    try:
+                        logged = sink.log_message(msg)
+                    except RerunSinkError as err:
+                        # A message the viewer cannot show (a damaged definition that lost a
+                        # field of the standard type, say): the recording's fault, named as such.
+                        if not rec.salvaging:
+                            raise RecordingError(", ".join(str(p) for p in rec.paths),
+                                                 str(err)) from err
+                        unloggable[msg.topic] += 1
+                        continue
+                    if logged:
                         shown[msg.topic] += 1
                     else:
                         skipped[msg.topic] += 1
@@ -117,17 +132,20 @@ def view_recording(
         tf_notice = sink.tf_warning()
         sink.close()
         if partial is not None and rrd_path is not None:
-            os.replace(partial, rrd_path)
+            finish(partial, rrd_path)
     finally:
         sink.close()
-        if partial is not None and partial.exists():
-            partial.unlink()
+        if partial is not None:
+            partial.unlink(missing_ok=True)
     wall = time.perf_counter() - started
     where = f" into {rrd_path}" if rrd_path is not None else ""
     types = {t.name: t.msgtype for t in rec.topics}
     lines = [n for n in (clock_notice, tf_notice, not_shown_line(skipped, types)) if n]
     text = (f"logged {sum(shown.values())} messages of {len(shown)} topics{where} "
             f"in {wall:.2f} s")
+    if unloggable:
+        text += (f"; skipped {sum(unloggable.values())} messages the viewer cannot show "
+                 f"(damaged?): {', '.join(sorted(unloggable))}")
     if interrupted:
         text = f"interrupted: {text} (the file holds what was logged until Ctrl-C)"
     if sink.serve_uri:

@@ -97,7 +97,7 @@ class _ClassTracker:
         s, t = self.s, self.table
         self.frame += 1
         if len(t):
-            t["x"], t["P"] = self.model.predict(t["x"], t["P"])
+            self.model.predict_in_place(t["x"], t["P"])
             t["since_update"] = t["since_update"] + 1
             if ego is not None:
                 t["x"][:, :3] = t["x"][:, :3] @ ego[:3, :3].T + ego[:3, 3]
@@ -119,7 +119,7 @@ class _ClassTracker:
             t["since_update"][r] = 0
             t["hits"][r] += 1
             t["scores"][r] = dets.scores[d]
-            t.set_labels(r, [dets.labels[i] for i in d.tolist()])
+            t.set_labels(r, dets, d)
         born = dets.select(m.rows)
         x0, P0 = self.model.initiate(to_state(born.boxes))
         t.add(labels=list(born.labels), scores=born.scores, frame=self.frame, state=TENTATIVE,

@@ -5,6 +5,8 @@ An experiment file (TOML; paths relative to it)::
     [experiment]
     name = "indoor"
     recordings = ["../../recordings/indoor_*.mcap"]   # files, folders or globs
+    roles = { test = ["../../recordings/indoor_test.mcap"],       # see metrics.experiment.roles
+              train = ["../../recordings/indoor_train.mcap"] }
     seed = 0
     max_frames = 0            # 0: every frame; >0 the first N frames (quick runs, tests)
     bootstrap = { resamples = 1000, confidence = 0.95 }
@@ -57,6 +59,14 @@ An experiment file (TOML; paths relative to it)::
     base = "rule"
     set = { "fuse.sonar_margin_m" = 0.3 }
 
+    [strategies.ransac]       # a stochastic strategy: one run per seed (mean ± std, each seed)
+    seeds = 5                 # or [0, 7, 42]; sets every module's `seed` parameter
+    short = "RANSAC"          # the compact table's column head
+
+    [report]                  # metrics.report.options: paired tests, compact table, LaTeX
+    baseline = "lidar"
+    primary = "range/rmse_m"
+
     [[references]]            # published figures quoted beside ours (metrics.references)
     source = "Smith et al. 2021, Table 7"
     strategy = "lidar_sonar"
@@ -80,10 +90,13 @@ from metrics.errors import MetricsError
 from metrics.experiment import kinds
 from metrics.experiment.errors import ExperimentError
 from metrics.experiment.kinds.base import CheckContext
+from metrics.experiment.roles import ROLES, check_training_inputs, parse_roles
 from metrics.references import Reference, references_from_list
+from metrics.report.options import ReportOptions, options_from_dict
 from replay import registry
 from replay.config import pipeline_from_dict
 from replay.errors import ConfigError
+from replay.params import non_finite_key
 
 __all__ = [
     "RECORDING_SUFFIXES",
@@ -119,6 +132,11 @@ class StrategySpec:
     pipeline: Mapping[str, Any]
     outputs: Mapping[str, str]
     base: str | None = None
+    seeds: tuple[int, ...] = ()
+    """A stochastic strategy runs once per seed (its modules' ``seed`` parameters and the
+    random generators set to each); empty: once, with the experiment's seed."""
+    short: str = ""
+    """A short label for compact tables (default: the label)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -136,6 +154,14 @@ class ExperimentConfig:
     confidence: float = 0.95
     references: tuple[Reference, ...] = ()
     """Published figures quoted beside ours (:mod:`metrics.references`)."""
+    roles: Mapping[Path, str] = field(default_factory=dict)
+    """Each recording's role (:data:`~metrics.experiment.roles.ROLES`; ``test`` by default)."""
+    tags: Mapping[Path, tuple[str, ...]] = field(default_factory=dict)
+    report: ReportOptions = field(default_factory=ReportOptions)
+    """The ``[report]`` table (baseline strategy, headline statistic, compact columns)."""
+
+    def role(self, recording: Path) -> str:
+        return self.roles.get(recording, "test")
 
     def strategy(self, name: str) -> StrategySpec:
         for s in self.strategies:
@@ -163,23 +189,23 @@ def _interval(value: Any) -> bool:
         isinstance(v, int | float) for v in value)
 
 
-def _expand_recordings(source: str, base: Path, items: Any) -> tuple[Path, ...]:
+def _expand_recordings(source: str, base: Path, items: Any,
+                       key: str = "experiment.recordings") -> tuple[Path, ...]:
     if not isinstance(items, list) or not items or not all(isinstance(i, str) for i in items):
-        raise ExperimentError(source, "experiment.recordings",
-                              "must be a non-empty array of paths, folders or globs")
+        raise ExperimentError(source, key, "must be a non-empty array of paths, folders or globs")
     found: list[Path] = []
     for item in items:
         pattern = item if Path(item).is_absolute() else str(base / item)
         matches = sorted(Path(p) for p in glob.glob(pattern, recursive=True))
         if not matches:
-            raise ExperimentError(source, "experiment.recordings", f"{item!r} matches nothing")
+            raise ExperimentError(source, key, f"{item!r} matches nothing")
         for m in matches:
             if m.is_dir() and not (m / "metadata.yaml").is_file():
                 inner = sorted(p for p in m.iterdir()
                                if p.suffix in RECORDING_SUFFIXES
                                or (p.is_dir() and (p / "metadata.yaml").is_file()))
                 if not inner:
-                    raise ExperimentError(source, "experiment.recordings",
+                    raise ExperimentError(source, key,
                                           f"folder {m} holds no recording")
                 found.extend(inner)
             else:
@@ -278,19 +304,49 @@ def _strategy_pipeline(source: str, base: Path, name: str, doc: dict[str, Any],
     return pdoc  # type: ignore[no-any-return]
 
 
-STRATEGY_KEYS = ("label", "outputs", "modules", "pipeline", "streams", "base", "set")
+STRATEGY_KEYS = ("label", "short", "outputs", "modules", "pipeline", "streams", "base", "set",
+                 "seeds")
+
+
+def _seeds(source: str, name: str, value: Any, first: int) -> tuple[int, ...]:
+    """``seeds = N`` (the experiment's seed and the N - 1 after it) or a list of seeds."""
+    key = f"strategies.{name}.seeds"
+    if isinstance(value, int) and not isinstance(value, bool):
+        if not 1 <= value <= 1000:
+            raise ExperimentError(source, key, f"must be 1 … 1000 runs, not {value}")
+        return tuple(range(first, first + value))
+    if (not isinstance(value, list) or not value
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value)
+            or len(set(value)) != len(value)):
+        raise ExperimentError(source, key, "must be a number of runs or a list of distinct "
+                              "seeds ≥ 0")
+    return tuple(value)
 def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
                          base_dir: Path | None = None) -> ExperimentConfig:
     """A validated experiment from a parsed TOML document (see the module docstring)."""
     base = (base_dir or Path.cwd()).resolve()
     top = dict(doc)
+    bad = non_finite_key(top)
+    if bad is not None:
+        raise ExperimentError(source, bad, "must be a finite number")
     _check_keys(source, "", top, ("experiment", "pipeline", "ground_truth", "masks", "metrics",
-                                  "outputs", "shared_modules", "strategies", "references"))
+                                  "outputs", "shared_modules", "strategies", "references",
+                                  "report"))
     exp = _table(source, "experiment", top.get("experiment", {}))
     _check_keys(source, "experiment", exp,
-                ("name", "recordings", "seed", "max_frames", "bootstrap"))
+                ("name", "recordings", "roles", "tags", "seed", "max_frames", "bootstrap"))
     name = exp.get("name", Path(source).stem)
-    recordings = _expand_recordings(source, base, exp.get("recordings"))
+
+    def expand(key: str, items: Any) -> tuple[Path, ...]:
+        return _expand_recordings(source, base, items, key=key)
+
+    if "recordings" not in exp and isinstance(exp.get("roles"), dict):
+        listed = [p for r in ROLES if r in exp["roles"]
+                  for p in expand(f"experiment.roles.{r}", exp["roles"][r])]
+        recordings = tuple(dict.fromkeys(listed))
+    else:
+        recordings = expand("experiment.recordings", exp.get("recordings"))
+    roles = parse_roles(source, exp, recordings, expand)
     seed = exp.get("seed", 0)
     max_frames = exp.get("max_frames", 0)
     for key, value in (("seed", seed), ("max_frames", max_frames)):
@@ -298,8 +354,13 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
             raise ExperimentError(source, f"experiment.{key}", "must be an integer ≥ 0")
     boot = _table(source, "experiment.bootstrap", exp.get("bootstrap", {}))
     _check_keys(source, "experiment.bootstrap", boot, ("resamples", "confidence"))
-    resamples = int(boot.get("resamples", 1000))
-    confidence = float(boot.get("confidence", 0.95))
+    resamples = boot.get("resamples", 1000)
+    confidence = boot.get("confidence", 0.95)
+    if not isinstance(resamples, int) or isinstance(resamples, bool) or not isinstance(
+            confidence, int | float) or isinstance(confidence, bool):
+        raise ExperimentError(source, "experiment.bootstrap",
+                              "resamples must be an integer and confidence a number")
+    confidence = float(confidence)
     if resamples < 1 or not 0.0 < confidence < 1.0:
         raise ExperimentError(source, "experiment.bootstrap",
                               "resamples must be ≥ 1 and 0 < confidence < 1")
@@ -375,8 +436,8 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
                     continue
                 parent = built[base_name]
                 if "modules" in sdoc or "pipeline" in sdoc or "streams" in sdoc:
-                    raise ExperimentError(source, f"strategies.{sname}",
-                                          "a variation (base) takes set, label, outputs only")
+                    raise ExperimentError(source, f"strategies.{sname}", "a variation (base) "
+                                          "takes set, label, short, outputs, seeds only")
                 pipeline = copy.deepcopy(dict(parent.pipeline))
                 # the parent's shared modules are already bound; strip them to rebind
                 outputs = {**parent.outputs, **_table(source, f"strategies.{sname}.outputs",
@@ -397,9 +458,12 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
                 if pred not in outputs:
                     outputs[pred] = pred
             _check_pipeline(source, sname, pipeline)
+            seeds = (_seeds(source, sname, sdoc["seeds"], seed) if "seeds" in sdoc
+                     else built[base_name].seeds if base_name is not None else ())
             built[sname] = StrategySpec(
                 name=sname, label=str(sdoc.get("label", sname)), pipeline=pipeline,
-                outputs=dict(outputs), base=base_name,
+                outputs=dict(outputs), base=base_name, seeds=seeds,
+                short=str(sdoc.get("short", "")),
             )
             del pending[sname]
             progressed = True
@@ -407,12 +471,16 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
             raise ExperimentError(source, "strategies", "base strategies form a cycle: "
                                   + ", ".join(sorted(pending)))
     order = [s for s in raw_strategies if s in built]
+    check_training_inputs(source, [built[s] for s in order], roles)
     columns = [f"{m.name}/{stat}" for m in metrics
                for stat in kinds.get(m.kind).column_stats(m.params)]
     try:
         references = references_from_list(
             top.get("references"), columns=columns,
             strategies={s: built[s].label for s in order})  # fmt: skip
+        report = options_from_dict(top.get("report"), strategies=order, columns=[
+            f"{m.name}/{stat}" for m in metrics for stat in kinds.get(m.kind).column_stats(
+                m.params) if "*" not in stat])  # fmt: skip
     except MetricsError as err:
         raise ExperimentError(source, "", str(err)) from err
     return ExperimentConfig(
@@ -420,6 +488,7 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
         strategies=tuple(built[s] for s in order), metrics=tuple(metrics),
         masks={k: dict(v) for k, v in masks.items()}, seed=seed, max_frames=max_frames,
         bootstrap_resamples=resamples, confidence=confidence, references=references,
+        roles=dict(roles.role), tags=dict(roles.tags), report=report,
     )
 
 
@@ -436,9 +505,12 @@ def load_experiment(path: Path | str) -> ExperimentConfig:
     """Read and validate an experiment TOML file."""
     file = Path(path)
     try:
-        doc = tomllib.loads(file.read_text())
+        doc = tomllib.loads(file.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise ExperimentError(file, "", "no such file") from None
+    except UnicodeDecodeError as err:
+        raise ExperimentError(file, "<file>", f"not a TOML text file (byte {err.start} is not "
+                                              "UTF-8)") from None
     except OSError as err:
         raise ExperimentError(file, "", f"cannot read ({err.strerror})") from err
     except tomllib.TOMLDecodeError as err:

@@ -120,6 +120,8 @@ def _tables(scorers: Sequence[Scorer], job: Job, files: dict[str, bytes]) -> dic
     summary: dict[str, float | None] = {}
     units: dict[str, str] = {}
     spec: dict[str, Any] = {"label": job.label, "order": job.order, "metrics": {}}
+    if job.short:
+        spec["short"] = job.short
     column = 0
     rows: list[tuple[str, int, int, str, float]] = []
     samples: list[tuple[str, int, int, float, float]] = []
@@ -137,6 +139,7 @@ def _tables(scorers: Sequence[Scorer], job: Job, files: dict[str, bytes]) -> dic
                 "metric": s.name, "kind": s.kind, "stat": stat, "label": label, "unit": unit,
                 "better": better, "title": str(m.get("label", s.name)), "column": column,
                 **s.stat_extras(),
+                **({"definition": d} if (d := s.definitions().get(stat)) else {}),
             }  # fmt: skip
             column += 1
         rows.extend((s.name, i, st, k, v) for i, st, k, v in s.rows)
@@ -206,7 +209,8 @@ def run_job(job: Job) -> JobOutput:
     }  # fmt: skip
     doc_out = {
         "key": {"recording": job.recording, "recording_sha256": job.recording_sha256,
-                "strategy": job.strategy, "config_sha256": job.config_sha256},
+                "strategy": job.strategy, "config_sha256": job.config_sha256,
+                **({"seed": job.seed, "seeded": True} if job.seeded else {})},
         **tables, "manifest": manifest,
     }  # fmt: skip
     files[RESULT_FILE] = (json.dumps(doc_out, indent=2, sort_keys=True) + "\n").encode()

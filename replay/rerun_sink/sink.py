@@ -7,6 +7,7 @@ dispatch of messages and products to their converters.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+from datetime import timedelta
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, Self
@@ -37,6 +38,10 @@ from replay.rerun_sink.stream import (
 from replay.sources.base import Message
 from replay.tf import StaticTransform
 from replay.tf_links import unlinked_frames, unlinked_warning
+
+FILE_FLUSH_TICK = timedelta(days=3650)
+"""The batcher's time tick when writing only a file: never (chunks are cut by size and by the
+sink's own flushes, so they are the same on every run)."""
 
 if TYPE_CHECKING:
     from replay.sync import Frame
@@ -95,9 +100,12 @@ class RerunSink:
         path = Path(rrd_path) if rrd_path is not None else None
         if path is not None and not path.parent.is_dir():
             raise RerunSinkError(f"{path}: folder {path.parent} does not exist")
+        # A file alone is batched by size only: Rerun's default 200 ms tick cuts chunks by
+        # wall-clock time, so the same data made differently many chunks from run to run.
+        batching = None if live else rr.ChunkBatcherConfig(flush_tick=FILE_FLUSH_TICK)
         stream = rr.RecordingStream(
             application_id, recording_id=recording_id, make_default=False,
-            make_thread_default=False,
+            make_thread_default=False, batcher_config=batching,
         )
         sinks: list[Any] = []
         self.serve_uri: str | None = None
@@ -182,7 +190,11 @@ class RerunSink:
 
     def flush(self) -> None:
         """Send every buffered row and flush the stream."""
-        self._out.flush()
+        try:
+            self._out.flush()
+        except RuntimeError as err:  # Rerun's file writer failed (a full disk, say)
+            raise RerunSinkError(f"{self._out.rrd_path or 'the Rerun output'}: cannot write "
+                                 f"({err})") from err
 
     def close(self) -> None:
         """Flush and close the outputs (the ``.rrd`` is complete after this). Idempotent."""
@@ -366,16 +378,22 @@ class RerunSink:
     # -- blueprint -------------------------------------------------------------------------
 
     def send_blueprint(
-        self, blueprint: rrb.BlueprintLike | None = None, *, strategies: Sequence[str] = ()
+        self, blueprint: rrb.BlueprintLike | None = None, *, strategies: Sequence[str] = (),
+        images_first: Sequence[str] = (),
     ) -> None:
         """Send ``blueprint`` (default: :func:`default_blueprint` for ``strategies`` and the
-        images, series and trajectories logged so far, on ``log_time`` unless the sink logs
-        ``stamp`` only). Call it after logging (a live viewer gets it at once too)."""
+        images, series and trajectories logged so far, those named in ``images_first`` first,
+        on ``log_time`` unless the sink logs ``stamp`` only). Call it after logging (a live
+        viewer gets it at once too)."""
         out = self._out
         if blueprint is None:
+            first = [e.strip("/") for e in images_first]
+            images = sorted(out.image_entities,
+                            key=lambda e: (first.index(e.strip("/")) if e.strip("/") in first
+                                           else len(first), e))
             timeline = TIMELINE_STAMP if out.timelines == "stamp" else TIMELINE_LOG_TIME
             blueprint = default_blueprint(
-                strategies=strategies, image_entities=sorted(out.image_entities),
+                strategies=strategies, image_entities=images,
                 series_entities=sorted(out.series_entities),
                 trajectory_entities=sorted(out.trajectory_entities),
                 geo_entities=sorted(out.geo_entities), timeline=timeline,

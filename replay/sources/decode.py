@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
-from replay.errors import RecordingError
+from replay.errors import RecordingError, brief
 from replay.sources.base import Channel
 from replay.sources.ros1_backend import normalize_ros1_type
 from replay.sources.typestores import VISION_MSGS_ROS2, ros1_typestore, ros2_typestore
@@ -120,11 +120,40 @@ class DecoderFactory:
         self._cache: dict[int, ChannelDecoder] = {}
 
     def for_channel(self, channel: Channel) -> ChannelDecoder:
+        """The channel's decoder; a schema that cannot be used raises :class:`RecordingError`
+        naming the file and topic, whatever the schema parser (rosbags, protobuf) raised."""
         cached = self._cache.get(channel.id)
         if cached is None:
-            cached = self._build(channel)
+            try:
+                cached = self._build(channel)
+            except RecordingError:
+                raise
+            except Exception as err:  # third-party schema parsers fail in many ways on damage
+                raise RecordingError(
+                    self.path, f"topic {channel.topic}: unusable schema for "
+                               f"{channel.msgtype or '(no type name)'} ({brief(err)})",
+                ) from err
             self._cache[channel.id] = cached
         return cached
+
+    def safe(self, decoder: ChannelDecoder) -> ChannelDecoder:
+        """The same decoder, raising :class:`RecordingError` for a payload it cannot decode
+        (for callers that decode raw payloads themselves; ``Recording.messages`` does this in
+        its loop)."""
+        inner, path, topic = decoder.decode, self.path, decoder.topic
+
+        def decode(buf: Buffer) -> Any:
+            try:
+                return inner(buf)
+            except RecordingError:
+                raise
+            except Exception as err:  # any decoder failing on damaged bytes
+                raise RecordingError(
+                    path, f"topic {topic}: cannot decode a {decoder.msgtype} message "
+                          f"({brief(err)})"
+                ) from err
+
+        return ChannelDecoder(decoder.topic, decoder.msgtype, decode, decoder.stamp, decoder.view)
 
     # -- building ----------------------------------------------------------------------------
 
@@ -145,7 +174,7 @@ class DecoderFactory:
                     return _namespace(json.loads(bytes(buf)))
                 except (ValueError, UnicodeDecodeError) as err:
                     raise RecordingError(
-                        self.path, f"topic {channel.topic}: invalid JSON message ({err})"
+                        self.path, f"topic {channel.topic}: invalid JSON message ({brief(err)})"
                     ) from None
 
             return ChannelDecoder(channel.topic, channel.msgtype, decode_json, _json_stamp, False)
@@ -168,7 +197,7 @@ class DecoderFactory:
             decode = PbFactory().decoder_for("protobuf", schema)
         except (ValueError, TypeError, KeyError) as err:
             raise RecordingError(
-                self.path, f"topic {channel.topic}: invalid protobuf schema ({err})"
+                self.path, f"topic {channel.topic}: invalid protobuf schema ({brief(err)})"
             ) from None
         if decode is None:
             raise RecordingError(self.path, f"topic {channel.topic}: cannot decode protobuf")
@@ -191,7 +220,7 @@ class DecoderFactory:
                 types = _types_from_schema(channel)
             except (TypesysError, UnicodeDecodeError, ValueError) as err:
                 raise RecordingError(
-                    self.path, f"topic {channel.topic}: invalid schema for {msgtype} ({err})"
+                    self.path, f"topic {channel.topic}: invalid schema for {msgtype} ({brief(err)})"
                 ) from None
             if msgtype in types:
                 store = self._register(types)
@@ -227,14 +256,14 @@ class DecoderFactory:
                 except (SerdeError, ValueError, IndexError, UnicodeDecodeError) as err:
                     if not can_fall_back:
                         raise RecordingError(
-                            path, f"topic {topic}: cannot decode {msgtype} ({err})"
+                            path, f"topic {topic}: cannot decode {msgtype} ({brief(err)})"
                         ) from None
                     state["use_backup"] = True
             try:
                 return backup(raw, msgtype)
             except (SerdeError, ValueError, IndexError, UnicodeDecodeError) as err:
                 raise RecordingError(
-                    path, f"topic {topic}: cannot decode {msgtype} ({err})"
+                    path, f"topic {topic}: cannot decode {msgtype} ({brief(err)})"
                 ) from None
 
         return ChannelDecoder(channel.topic, msgtype, decode_ros, stamp, False)

@@ -139,12 +139,13 @@ def test_unlinked_scan_frame_is_warned_and_attachable(shared_dir: Path, tmp_path
     rrd = tmp_path / "oko.rrd"
     assert main(["view", str(bag), "--rrd", str(rrd)]) == 0
     err = capsys.readouterr().err.splitlines()
-    warning = [line for line in err if line.startswith("TF:")]
+    warning = [line for line in err if line.startswith("fusion-replay: warning: TF:")]
     assert len(warning) == 1
     assert "base_scan (/scan)" in warning[0] and "--attach base_scan=" in warning[0]
     attached = tmp_path / "attached.rrd"
     assert main(["view", str(bag), "--rrd", str(attached), "--attach", "base_scan=base_link"]) == 0
-    assert not [line for line in capsys.readouterr().err.splitlines() if line.startswith("TF:")]
+    assert not [line for line in capsys.readouterr().err.splitlines()
+                if line.startswith("fusion-replay: warning: TF:")]
     e = load_rrd(attached)
     assert e["/tf/base_scan"].static["Transform3D:parent_frame"] == [["base_link"]]
     assert root_of("base_scan", tf_parents(e)) == "tf#/"
