@@ -115,6 +115,9 @@ def sample_clocks(
     out: dict[str, list[tuple[int, int]]] = {n: [] for n in decoders}
     if not decoders:
         return out
+    # A topic of fewer messages than ``per_topic`` (a map, /tf_static) is done after them all,
+    # so the scan stops as soon as every topic has its samples.
+    left = {t.name: min(per_topic, t.count) for t in rec.topics if t.name in decoders}
     missing = set(decoders)
     for scanned, raw in enumerate(rec.raw_messages(topics=sorted(decoders))):
         if scanned >= max_scanned or not missing:
@@ -130,7 +133,8 @@ def sample_clocks(
             stamp = None
         if stamp is not None:
             got.append((raw.log_time_ns, int(stamp)))
-        if len(got) >= per_topic:
+        left[topic] -= 1
+        if len(got) >= per_topic or left[topic] <= 0:
             missing.discard(topic)
     return out
 

@@ -88,7 +88,6 @@ def view_recording(
     report = clock_report(sample_clocks(rec, topics=[t.name for t in selected]),
                           tolerance_s=tolerance)  # fmt: skip
     timelines, clock_notice = choose_timelines(timeline, report)
-    edges = recording_tf_edges(rec)
     label = " + ".join(p.name for p in rec.paths)
     partial = prepare_file(rrd_path) if rrd_path is not None else None
     try:
@@ -101,7 +100,11 @@ def view_recording(
         raise
     interrupted = False
     try:
-        sink.declare_tf((e.parent, e.child) for e in edges)
+        if sink.needs_tf_tree or topics or start_ns is not None or end_ns is not None:
+            # A live viewer links roots as it goes, and a part of the recording may lack the
+            # transforms that link its frames: read the whole tree first. A whole recording
+            # into a file links its roots at the end, from every transform it logged.
+            sink.declare_tf((e.parent, e.child) for e in recording_tf_edges(rec))
         sink.log_static_transforms(attach)
         with tqdm(total=total, unit="msg", desc="view", leave=False, disable=not progress or None
                   ) as bar:

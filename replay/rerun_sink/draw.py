@@ -27,6 +27,8 @@ __all__ = [
 
 F64 = npt.NDArray[np.float64]
 
+ELLIPSOID_CACHE = 1024
+"""Covariances remembered with their ellipsoid (drivers often send the same one)."""
 UNKNOWN_VARIANCE_M2 = 1e3
 """Position variances at or above this are read as "not estimated"."""
 
@@ -49,41 +51,52 @@ def covariance_ellipsoid(
     """The position part of a 6×6 (or 3×3) covariance as a ``sigma`` ellipsoid at
     ``<entity>/covariance`` (a flat one where a variance is 0, as for a 2D pose)."""
     cov = np.asarray(covariance, dtype=np.float64).reshape(-1)
+    key = (cov.tobytes(), sigma)
+    if key in out.ellipsoids:  # drivers often repeat their covariance
+        shape = out.ellipsoids[key]
+    else:
+        shape = _ellipsoid(cov, sigma)
+        if len(out.ellipsoids) >= ELLIPSOID_CACHE:
+            out.ellipsoids.clear()
+        out.ellipsoids[key] = shape
+    if shape is None:
+        return
+    half, quaternion = shape
+    path = f"{entity}/covariance"
+    out.ensure_frame(path, frame_id)
+    out.static_once(path, f"ellipsoid {sigma:g}", lambda: rr.Ellipsoids3D.from_fields(
+        colors=[(120, 200, 255, 90)], fill_mode=rr.components.FillMode.Solid,
+        labels=[f"{sigma:g}σ"], show_labels=False))  # fmt: skip
+    out.row(path, rr.Ellipsoids3D,
+            centers=np.array([[float(v) for v in center_m]], dtype=np.float64),
+            half_sizes=half, quaternions=quaternion)  # fmt: skip
+
+
+def _ellipsoid(cov: F64, sigma: float) -> tuple[F64, F64] | None:
+    """Half sizes ``(1, 3)`` and quaternion ``(1, 4)`` of the ``sigma`` ellipsoid of the
+    position part of a flat 6×6 or 3×3 covariance; ``None`` when there is nothing to draw."""
     if cov.size == 36:
         m = cov.reshape(6, 6)[:3, :3]
     elif cov.size == 9:
         m = cov.reshape(3, 3)
     else:
-        return
+        return None
     m = (m + m.T) / 2.0
     if not np.isfinite(m).all():
-        return
+        return None
     # Variances of 1e3 m² and more are how drivers say "not estimated" (1e6 for z of a 2D
     # robot): that axis is drawn flat rather than as a kilometre-wide shell.
     unknown = np.diag(m) >= UNKNOWN_VARIANCE_M2
     m[unknown, :] = 0.0
     m[:, unknown] = 0.0
     if not np.any(m):
-        return
+        return None
     values, vectors = np.linalg.eigh(m)
     half = sigma * np.sqrt(np.clip(values, 0.0, None))
     half = np.maximum(half, 1e-3)
     if np.linalg.det(vectors) < 0:
         vectors[:, 2] = -vectors[:, 2]
-    path = f"{entity}/covariance"
-    out.ensure_frame(path, frame_id)
-    out.stream.log(
-        path,
-        rr.Ellipsoids3D(
-            centers=[[float(v) for v in center_m]],
-            half_sizes=[half.tolist()],
-            quaternions=[_matrix_quat(vectors)],
-            colors=[(120, 200, 255, 90)],
-            fill_mode=rr.components.FillMode.Solid,
-            labels=[f"{sigma:g}σ"],
-            show_labels=False,
-        ),
-    )
+    return half.reshape(1, 3), np.array([_matrix_quat(vectors)], dtype=np.float64)
 
 
 def _matrix_quat(r: F64) -> tuple[float, float, float, float]:
@@ -123,8 +136,10 @@ def arrow(
     if not all(math.isfinite(c) for c in v):
         return
     out.ensure_frame(entity, frame_id)
-    out.stream.log(entity, rr.Arrows3D(origins=[[float(c) for c in origin]], vectors=[v],
-                                       colors=[color], labels=[label] if label else None))
+    out.static_once(entity, "arrow", lambda: rr.Arrows3D.from_fields(
+        colors=[color], labels=[label] if label else None))  # fmt: skip
+    out.row(entity, rr.Arrows3D, origins=np.array([[float(c) for c in origin]], np.float64),
+            vectors=np.array([v], dtype=np.float64))  # fmt: skip
 
 
 def pose_arrows(
@@ -142,8 +157,9 @@ def pose_arrows(
     heads = np.asarray([_quat_rotate_x(q) for q in rotations_xyzw],
                        dtype=np.float64).reshape(n, 3)  # fmt: skip
     out.ensure_frame(entity, frame_id)
-    out.stream.log(entity, rr.Arrows3D(origins=origins, vectors=heads * arrow_m,
-                                       colors=[(90, 200, 120)]))  # fmt: skip
+    out.static_once(entity, "pose arrows", lambda: rr.Arrows3D.from_fields(
+        colors=[(90, 200, 120)]))  # fmt: skip
+    out.row(entity, rr.Arrows3D, origins=origins, vectors=heads * arrow_m)
 
 
 def transform_points(points: F64, translation: Sequence[float],

@@ -111,11 +111,11 @@ def log_marker(out: SinkStream, entity: str, m: Any) -> bool:
     """Log one marker below the topic's ``entity``; ``False`` when it is not drawn."""
     action = int(m.action)
     if action == _DELETEALL:
-        out.stream.log(entity, rr.Clear(recursive=True))
+        out.clear(entity, recursive=True)
         return True
     path = _marker_entity(entity, m)
     if action == _DELETE:
-        out.stream.log(path, rr.Clear(recursive=False))
+        out.clear(path)
         return True
     archetype = _draw(m)
     if archetype is None:

@@ -170,11 +170,9 @@ def on_path(out: SinkStream, msg: Message, entity: str) -> None:
     poses = list(msg.data.poses)
     pts = np.asarray([xyz(p.pose.position) for p in poses], dtype=np.float32).reshape(-1, 3)
     out.ensure_frame(entity, _frame(msg.data))
-    if pts.shape[0] == 0:
-        out.stream.log(entity, rr.Clear(recursive=False))
-        return
-    out.stream.log(entity, rr.LineStrips3D([pts], colors=[(80, 220, 120)],
-                                           radii=rr.Radius.ui_points(2.0)))  # fmt: skip
+    out.static_once(entity, "path", lambda: rr.LineStrips3D.from_fields(
+        colors=[(80, 220, 120)], radii=rr.Radius.ui_points(2.0)))  # fmt: skip
+    out.row(entity, rr.LineStrips3D, strips=[pts] if pts.shape[0] else [])  # empty: no line
 
 
 def on_polygon_stamped(out: SinkStream, msg: Message, entity: str) -> None:
@@ -182,7 +180,9 @@ def on_polygon_stamped(out: SinkStream, msg: Message, entity: str) -> None:
     out.ensure_frame(entity, _frame(msg.data))
     if pts.shape[0]:
         pts = np.concatenate([pts, pts[:1]], axis=0)
-    out.stream.log(entity, rr.LineStrips3D([pts], colors=[(200, 200, 80)]))
+    out.static_once(entity, "polygon", lambda: rr.LineStrips3D.from_fields(
+        colors=[(200, 200, 80)]))  # fmt: skip
+    out.row(entity, rr.LineStrips3D, strips=[pts])
 
 
 # -- states and text ----------------------------------------------------------------------------

@@ -60,9 +60,10 @@ class RerunSink:
         connect_url: Stream to a running viewer (``rerun+http://host:9876/proxy``).
         serve_web: Serve the recording over gRPC and host a web viewer for it.
         prefix: Entity prefix of products and series (``strategies/<name>``).
-        batch_rows: Scans and poses of one entity sent together with ``send_columns`` (each
-            row keeps its own times). Default: 64 when only saving to a file, 1 (log each
-            message at once) with a live viewer.
+        batch_rows: Rows of one entity (scans, clouds, poses, transforms, cones, paths) sent
+            together with ``send_columns``, each row with its own times; at most 1 MiB of
+            arrays per send. Default: 4096 when only saving to a file, 1 (each message at
+            once) with a live viewer.
         timelines: ``both`` (``log_time`` and ``stamp``), ``log`` or ``stamp``: the timelines
             messages and products are logged on (the ``frame`` sequence in every case).
         cloud_stride: Log every n-th point of point clouds (raw and products), to keep
@@ -88,7 +89,7 @@ class RerunSink:
                 "the Rerun sink has no output: give rrd_path, spawn, connect_url or serve_web"
             )
         live = spawn or connect_url is not None or serve_web
-        rows = batch_rows if batch_rows is not None else (1 if live else 64)
+        rows = batch_rows if batch_rows is not None else (1 if live else SERIES_FLUSH_ROWS)
         if rows < 1:
             raise RerunSinkError(f"batch_rows must be at least 1, not {batch_rows}")
         if cloud_stride < 1:
@@ -135,12 +136,13 @@ class RerunSink:
         stream.set_log_time_enabled(False)
         stream.set_log_tick_enabled(False)
         self._out = SinkStream(
-            stream=stream,
+            recording=stream,
             rrd_path=path,
             batch_rows=rows,
             series_rows=LIVE_SERIES_FLUSH_ROWS if live else SERIES_FLUSH_ROWS,
             timelines=timelines,
             cloud_stride=cloud_stride,
+            defer_roots=not live,
         )
         self._prefix = prefix.strip("/")
 
@@ -201,6 +203,7 @@ class RerunSink:
         out = self._out
         if out.closed:
             return
+        out.link_roots()
         warning = self.tf_warning()
         if warning:
             out.stream.log("tf_roots", rr.TextLog(warning, level=rr.TextLogLevel.WARN),
@@ -269,10 +272,18 @@ class RerunSink:
         """Log every transform of a ``tf2_msgs/TFMessage`` (``/tf_static`` as static)."""
         self._out.log_tf_message(msg)
 
+    @property
+    def needs_tf_tree(self) -> bool:
+        """Whether frames are linked as roots while logging (a live viewer), so that the
+        whole TF tree should be declared first (:meth:`declare_tf`); a file links them when
+        it closes, from every transform it was given."""
+        return not self._out.defer_roots
+
     def declare_tf(self, edges: Iterable[tuple[str, str]]) -> None:
         """Declare the recording's whole TF tree (``(parent, child)`` pairs) before logging:
         a frame with a parent anywhere is then never linked as a root, whatever the order in
         which its transforms arrive."""
+
         for parent, child in edges:
             p, c = parent.lstrip("/"), child.lstrip("/")
             if p and c and p != c:
@@ -303,7 +314,9 @@ class RerunSink:
         if msg.msgtype not in TF_TYPES:
             out.set_times(log_time_ns=msg.log_time_ns, stamp_ns=msg.stamp_ns,
                           frame_index=out.frame_index)  # fmt: skip
-        entity = topic_entity(msg.topic)
+        entity = out.topic_entities.get(msg.topic)
+        if entity is None:
+            entity = out.topic_entities[msg.topic] = topic_entity(msg.topic)
         try:
             if convert is not None:
                 convert(out, msg, entity)

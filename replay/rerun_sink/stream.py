@@ -46,7 +46,9 @@ TIMELINE_FRAME = "frame"
 TIMELINE_MODES = ("both", "log", "stamp")
 """``--timeline``: raw messages and products on ``log_time`` and ``stamp``, or on one of them."""
 SERIES_FLUSH_ROWS = 4096
-"""Buffered scalar rows per entity before they are sent with ``send_columns`` (file only)."""
+"""Buffered rows per entity before they are sent with ``send_columns`` (file only)."""
+BATCH_FLUSH_BYTES = 1 << 20
+"""Buffered array bytes per entity (scans, clouds, cones) before they are sent (file only)."""
 LIVE_SERIES_FLUSH_ROWS = 32
 """The same with a live viewer, so that plots follow the replay."""
 
@@ -200,27 +202,37 @@ def _legend(entity: str, names: Sequence[str]) -> list[str]:
 # Buffered rows, sent with send_columns
 # --------------------------------------------------------------------------------------------
 
-_SCALARS = "scalars"
-_POINTS = "points"
-_POSE = "pose"
+def _strips_array(strips: Sequence[npt.ArrayLike]) -> Any:
+    """Line strips as the Arrow array of Rerun's ``LineStrip3D`` component, built from one flat
+    array (Rerun's own conversion walks every strip in Python)."""
+    import pyarrow as pa  # type: ignore[import-untyped]
+
+    dtype = rr.components.LineStrip3DBatch([]).as_arrow_array().type
+    arrays = [np.asarray(st, dtype=np.float32).reshape(-1, 3) for st in strips]
+    offsets = np.zeros(len(arrays) + 1, dtype=np.int32)
+    np.cumsum([a.shape[0] for a in arrays], out=offsets[1:])
+    flat = np.concatenate(arrays) if arrays else np.zeros((0, 3), dtype=np.float32)
+    points = pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1), type=pa.float32()),
+                                               type=dtype.value_type)  # fmt: skip
+    return pa.ListArray.from_arrays(pa.array(offsets, type=pa.int32()), points, type=dtype)
 
 
 @dataclass(slots=True)
 class _Rows:
-    """Rows of one entity and kind waiting for ``send_columns``, each with its own times.
+    """Rows of one archetype at one entity waiting for ``send_columns``, each with its own
+    times; per field, one array (or list) of the row's instances per row."""
 
-    Payload per kind: ``scalars`` a sequence of floats; ``points`` an ``(N, 3) float32`` array;
-    ``pose`` a (position, heading vector) pair of 3-tuples.
-    """
-
-    kind: str
+    archetype: Any
     entity: str
-    names: tuple[str, ...]
+    fields: tuple[str, ...]
     with_frame: bool
+    names: tuple[str, ...] = ()
+    """Series names (scalar rows only)."""
     log_time_ns: list[int] = field(default_factory=list)
     stamp_ns: list[int] = field(default_factory=list)
     frame: list[int] = field(default_factory=list)
-    payload: list[Any] = field(default_factory=list)
+    values: list[list[Any]] = field(default_factory=list)
+    nbytes: int = 0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -238,7 +250,8 @@ class SinkStream:
     frame and times, the TF frames seen, buffered rows, caches. Converters draw with its
     methods; :class:`~replay.rerun_sink.RerunSink` is the public face."""
 
-    stream: rr.RecordingStream
+    recording: rr.RecordingStream
+    """The recording stream; :attr:`stream` is the same with the current times set on it."""
     rrd_path: Path | None
     frame_index: int | None = None
     frame_stamp_ns: int | None = None
@@ -250,6 +263,11 @@ class SinkStream:
     entity_frames: dict[str, str] = field(default_factory=dict)
     tf_parents: dict[str, str] = field(default_factory=dict)
     tf_rooted: set[str] = field(default_factory=set)
+    defer_roots: bool = False
+    """Link frames without a parent to the entity root only when the sink closes (a file: the
+    static link then holds for the whole recording, and a frame whose parent comes later is
+    never a root, without reading the TF tree first)."""
+    pending_roots: set[str] = field(default_factory=set)
     declared_parents: dict[str, str] = field(default_factory=dict)
     """Child → parent of every frame with a parent somewhere in the recording (declared before
     logging): never linked as roots, so that no frame is ever both a root and a child."""
@@ -265,7 +283,10 @@ class SinkStream:
     series_rows: int = 4096
     cloud_stride: int = 1
     """Point clouds keep every n-th point (``--decimate-clouds``; 1 keeps them whole)."""
-    rows: dict[tuple[str, str], _Rows] = field(default_factory=dict)
+    rows: dict[tuple[Any, str], _Rows] = field(default_factory=dict)
+    times_pending: bool = False
+    static_logged: set[tuple[str, str]] = field(default_factory=set)
+    """(entity, what) of the static parts (colours, sizes, mesh indices) logged once."""
     styled: set[str] = field(default_factory=set)
     series_entities: dict[str, int] = field(default_factory=dict)
     """Every scalar entity and its column count (the blueprint groups them by unit)."""
@@ -282,17 +303,37 @@ class SinkStream:
     last_logged: dict[str, tuple[int, int]] = field(default_factory=dict)
     scan_angles: dict[tuple[float, float, int], tuple[F64, F64]] = field(default_factory=dict)
     cones: dict[float, tuple[F32, npt.NDArray[np.uint32]]] = field(default_factory=dict)
+    ellipsoids: dict[tuple[bytes, float], tuple[F64, F64] | None] = field(default_factory=dict)
+    """Covariance (bytes, sigma) → ellipsoid half sizes and quaternion (``None``: not drawn)."""
     counts: dict[str, int] = field(default_factory=dict)
+    topic_entities: dict[str, str] = field(default_factory=dict)
+    """Topic → its entity path (escaping every part is dear per message)."""
     closed: bool = False
 
     # -- time ------------------------------------------------------------------------------
 
     def set_times(self, *, log_time_ns: int, stamp_ns: int, frame_index: int | None) -> None:
-        """The times of what is logged next (``frame_index`` ``None``: off the frame line)."""
+        """The times of what is logged next (``frame_index`` ``None``: off the frame line).
+
+        Rows (:meth:`row`) carry these times in their own columns; the recording stream gets
+        them only when something is logged on it directly (:attr:`stream`)."""
         self.now_log_time_ns = int(log_time_ns)
         self.now_stamp_ns = int(stamp_ns)
         self.now_frame_index = frame_index
-        stream = self.stream
+        self.times_pending = True
+
+    @property
+    def stream(self) -> rr.RecordingStream:
+        """The recording stream, at the times of the last :meth:`set_times`."""
+        if self.times_pending:
+            self._apply_times()
+        return self.recording
+
+    def _apply_times(self) -> None:
+        self.times_pending = False
+        stream = self.recording
+        log_time_ns, stamp_ns, frame_index = (self.now_log_time_ns, self.now_stamp_ns,
+                                              self.now_frame_index)  # fmt: skip
         if self.timelines != "stamp":
             stream.set_time(TIMELINE_LOG_TIME, timestamp=_ts(log_time_ns))
         if self.timelines != "log":
@@ -331,12 +372,7 @@ class SinkStream:
                 # shown instead of the view failing on an unreachable frame. A transform that
                 # arrives later replaces the link (see log_transform); frames still unlinked
                 # when the sink closes get a warning in the log view.
-                self.stream.log(
-                    _root_link_entity(name),
-                    rr.Transform3D(parent_frame=ROOT_FRAME, child_frame=name),
-                    static=True,
-                )
-                self.tf_rooted.add(name)
+                self._root(name)
 
     def log_transform(
         self,
@@ -361,16 +397,20 @@ class SinkStream:
             stamp_ns=stamp_ns,
             frame_index=self.frame_index,
         )
-        self.stream.log(
-            frame_entity(child),
-            rr.Transform3D(
-                translation=[float(v) for v in translation_m],
-                quaternion=rr.Quaternion(xyzw=normalised_quat(rotation_xyzw)),
-                parent_frame=parent,
-                child_frame=child,
-            ),
-            static=static,
-        )
+        translation = [float(v) for v in translation_m]
+        quaternion = normalised_quat(rotation_xyzw)
+        if static:
+            self.stream.log(
+                frame_entity(child),
+                rr.Transform3D(translation=translation, quaternion=rr.Quaternion(xyzw=quaternion),
+                               parent_frame=parent, child_frame=child),
+                static=True,
+            )  # fmt: skip
+        else:
+            self.row(frame_entity(child), rr.Transform3D,
+                     translation=np.array([translation], dtype=np.float64),
+                     quaternion=np.array([quaternion], dtype=np.float64),
+                     parent_frame=[parent], child_frame=[child])  # fmt: skip
         if child not in self.tf_parents:
             self._frame_axes(child)
         self.tf_parents[child] = parent
@@ -384,12 +424,26 @@ class SinkStream:
             self.tf_rooted.discard(child)
         if not self.has_parent(parent) and parent not in self.tf_rooted:
             # A tree root: hang it below the entity root so that the default view shows it.
-            self.stream.log(
-                _root_link_entity(parent),
-                rr.Transform3D(parent_frame=ROOT_FRAME, child_frame=parent),
-                static=True,
-            )
-            self.tf_rooted.add(parent)
+            self._root(parent)
+
+    def _root(self, frame: str) -> None:
+        """Link ``frame`` to the entity root (static), now, or at :meth:`link_roots` when the
+        roots are deferred (a file: only frames that never got a parent are linked)."""
+        if self.defer_roots:
+            self.pending_roots.add(frame)
+            return
+        self.recording.log(_root_link_entity(frame),
+                           rr.Transform3D(parent_frame=ROOT_FRAME, child_frame=frame),
+                           static=True)  # fmt: skip
+        self.tf_rooted.add(frame)
+
+    def link_roots(self) -> None:
+        """Link the deferred roots that have no parent by now (before the sink closes)."""
+        pending, self.pending_roots = self.pending_roots, set()
+        self.defer_roots = False
+        for frame in sorted(pending):
+            if not self.has_parent(frame) and frame not in self.tf_rooted:
+                self._root(frame)
 
     def _frame_axes(self, frame: str) -> None:
         """The frame's axes (x red, y green, z blue, 0.2 m), once, at ``tf_axes/<frame>``."""
@@ -433,8 +487,9 @@ class SinkStream:
         self.trajectory_entities.add(path)
         if prev is None:
             return
-        self.stream.log(path, rr.LineStrips3D([[prev, p]], colors=[_TRAIL_COLOR],
-                                              radii=rr.Radius.ui_points(2.0)))  # fmt: skip
+        self.static_once(path, "trail", lambda: rr.LineStrips3D.from_fields(
+            colors=[_TRAIL_COLOR], radii=rr.Radius.ui_points(2.0)))  # fmt: skip
+        self.row(path, rr.LineStrips3D, strips=[np.array([prev, p], dtype=np.float64)])
 
     def has_parent(self, frame: str) -> bool:
         """Whether ``frame`` is a child in the TF tree (logged or declared)."""
@@ -498,10 +553,7 @@ class SinkStream:
         pts[:, 0] = rv * trig[0][ok]
         pts[:, 1] = rv * trig[1][ok]
         self.ensure_frame(entity, frame_id)
-        if self.batch_rows > 1:
-            self._buffer_now(_POINTS, entity, pts)
-        else:
-            self.stream.log(entity, rr.Points3D(pts))
+        self.row(entity, rr.Points3D, positions=pts)
 
     def points(self, entity: str, frame_id: str, pts: F32, colors: U8 | None) -> None:
         """A point cloud (every ``cloud_stride``-th point) in its frame."""
@@ -509,17 +561,18 @@ class SinkStream:
         if self.cloud_stride > 1:
             pts = pts[:: self.cloud_stride]
             colors = colors[:: self.cloud_stride] if colors is not None else None
-        self.stream.log(entity, rr.Points3D(pts, colors=colors))
+        if colors is None:
+            self.row(entity, rr.Points3D, positions=np.asarray(pts, dtype=np.float32))
+        else:
+            self.row(entity, rr.Points3D, positions=np.asarray(pts, dtype=np.float32),
+                     colors=np.asarray(colors, dtype=np.uint8))  # fmt: skip
 
     def cone(
         self, entity: str, *, frame_id: str, range_m: float, field_of_view_rad: float
     ) -> None:
-        """A range sensor's cone along +x (cleared while the range is invalid)."""
-        stream = self.stream
+        """A range sensor's cone along +x (collapsed to its apex, so not drawn, while the range
+        is invalid). The triangles and colour are static, logged once per entity."""
         self.ensure_frame(entity, frame_id)
-        if not math.isfinite(range_m) or range_m <= 0.0:
-            stream.log(entity, rr.Clear(recursive=False))
-            return
         key = round(float(field_of_view_rad), 6)
         cone = self.cones.get(key)
         if cone is None:
@@ -533,14 +586,12 @@ class SinkStream:
             tris = np.stack([np.zeros_like(idx), idx, np.roll(idx, -1)], axis=-1)
             cone = (verts, tris)
             self.cones[key] = cone
-        stream.log(
-            entity,
-            rr.Mesh3D(
-                vertex_positions=cone[0] * np.float32(range_m),
-                triangle_indices=cone[1],
-                albedo_factor=[80, 160, 255, 110],
-            ),
-        )
+        tris = cone[1]
+        self.static_once(entity, "cone", lambda: rr.Mesh3D.from_fields(
+            triangle_indices=tris, albedo_factor=[80, 160, 255, 110]))  # fmt: skip
+        valid = math.isfinite(range_m) and range_m > 0.0
+        self.row(entity, rr.Mesh3D,
+                 vertex_positions=cone[0] * np.float32(range_m if valid else 0.0))
 
     def pose_marker(
         self,
@@ -556,12 +607,10 @@ class SinkStream:
         t = [float(v) for v in translation_m]
         hx, hy, hz = _quat_rotate_x(rotation_xyzw)
         heading = [hx * arrow_m, hy * arrow_m, hz * arrow_m]
-        if self.batch_rows > 1:
-            self._buffer_now(_POSE, entity, (t, heading))
-        else:
-            self.stream.log(
-                entity, rr.Points3D([t]), rr.Arrows3D(origins=[t], vectors=[heading])
-            )
+        origin = np.array([t], dtype=np.float64)
+        self.row(entity, rr.Points3D, positions=origin)
+        self.row(entity, rr.Arrows3D, origins=origin,
+                 vectors=np.array([heading], dtype=np.float64))
 
     def image(self, entity: str, image: Any) -> None:
         """A 2D image archetype (kept out of the 3D views, given a 2D view)."""
@@ -601,34 +650,64 @@ class SinkStream:
 
     # -- series ----------------------------------------------------------------------------
 
-    def _buffer_rows(
-        self,
-        kind: str,
-        entity: str,
-        payload: Any,
-        *,
-        names: tuple[str, ...] = (),
-        log_time_ns: int,
-        stamp_ns: int,
-        frame_index: int | None,
-    ) -> None:
-        key = (kind, entity)
+    def row(self, entity: str, archetype: Any, *, times: tuple[int, int, int | None] | None
+            = None, names: tuple[str, ...] = (), **fields: Any) -> None:
+        """One row of ``archetype`` (its ``fields``: an array or list of the row's instances
+        each) at ``entity``, at ``times`` (log time, stamp, frame) or the current ones.
+
+        Rows of one entity and archetype are sent together with ``send_columns``, each with
+        its own times, when ``batch_rows`` (``series_rows`` for scalars) or
+        :data:`BATCH_FLUSH_BYTES` are reached, before a :meth:`clear` of the entity, and at
+        :meth:`flush`."""
+        if times is None:
+            log_time_ns, stamp_ns, frame_index = (self.now_log_time_ns, self.now_stamp_ns,
+                                                  self.now_frame_index)  # fmt: skip
+        else:
+            log_time_ns, stamp_ns, frame_index = times
+        key = (archetype, entity)
         buf = self.rows.get(key)
         with_frame = frame_index is not None
-        if buf is not None and (buf.with_frame != with_frame or buf.names != names):
-            self.flush_rows(key)
-            buf = None
-        if buf is None:
-            buf = _Rows(kind=kind, entity=entity, names=names, with_frame=with_frame)
+        if buf is None or buf.with_frame != with_frame or buf.names != names or (
+                len(buf.fields) != len(fields) or not all(map(str.__eq__, buf.fields, fields))):
+            if buf is not None:
+                self.flush_rows(key)
+            buf = _Rows(archetype=archetype, entity=entity, fields=tuple(fields),
+                        with_frame=with_frame, names=names,
+                        values=[[] for _ in fields])  # fmt: skip
             self.rows[key] = buf
-        buf.log_time_ns.append(int(log_time_ns))
-        buf.stamp_ns.append(int(stamp_ns))
-        if frame_index is not None:
-            buf.frame.append(int(frame_index))
-        buf.payload.append(payload)
-        limit = self.series_rows if kind == _SCALARS else self.batch_rows
-        if len(buf.payload) >= limit:
+        buf.log_time_ns.append(log_time_ns)
+        buf.stamp_ns.append(stamp_ns)
+        if with_frame:
+            buf.frame.append(frame_index)  # type: ignore[arg-type]
+        nbytes = buf.nbytes
+        for column, value in zip(buf.values, fields.values(), strict=True):
+            column.append(value)
+            nbytes += value.nbytes if isinstance(value, np.ndarray) else 16
+        buf.nbytes = nbytes
+        limit = self.series_rows if archetype is rr.Scalars else self.batch_rows
+        if len(buf.log_time_ns) >= limit or nbytes >= BATCH_FLUSH_BYTES:
             self.flush_rows(key)
+
+    def static_once(self, entity: str, what: str, make: Any) -> None:
+        """Log ``make()`` (the parts of an entity that never change: colours, sizes, mesh
+        indices) as static data at ``entity``, the first time only."""
+        key = (entity, what)
+        if key not in self.static_logged:
+            self.static_logged.add(key)
+            self.recording.log(entity, make(), static=True)
+
+    def clear(self, entity: str, *, recursive: bool = False) -> None:
+        """Clear ``entity`` (and its children when ``recursive``) at the current times: its
+        buffered rows go out first, and its frame is logged again with its next data (a
+        clear empties every component, the ``CoordinateFrame`` too)."""
+        inside = entity.rstrip("/") + "/"
+        for key in [k for k in self.rows
+                    if k[1] == entity or (recursive and k[1].startswith(inside))]:
+            self.flush_rows(key)
+        for e in [e for e in self.entity_frames
+                  if e == entity or (recursive and e.startswith(inside))]:
+            del self.entity_frames[e]
+        self.stream.log(entity, rr.Clear(recursive=recursive))
 
     def series(
         self,
@@ -642,24 +721,10 @@ class SinkStream:
     ) -> None:
         """One row of a scalar series (buffered, sent with ``send_columns``)."""
         self.series_entities.setdefault(entity, len(values))
-        self._buffer_rows(
-            _SCALARS, entity, values, names=names,
-            log_time_ns=log_time_ns, stamp_ns=stamp_ns, frame_index=frame_index,
-        )  # fmt: skip
+        self.row(entity, rr.Scalars, times=(log_time_ns, stamp_ns, frame_index), names=names,
+                 scalars=values)  # fmt: skip
 
-    def _buffer_now(self, kind: str, entity: str, payload: Any) -> None:
-        """Buffer a row at the times of the last :meth:`set_times`."""
-        self._buffer_rows(
-            kind, entity, payload,
-            log_time_ns=self.now_log_time_ns, stamp_ns=self.now_stamp_ns,
-            frame_index=self.now_frame_index,
-        )  # fmt: skip
-
-    def flush_rows(self, key: tuple[str, str]) -> None:
-        buf = self.rows.pop(key, None)
-        if buf is None or not buf.payload:
-            return
-        n = len(buf.payload)
+    def _indexes(self, buf: _Rows) -> list[rr.TimeColumn]:
         indexes = []
         if self.timelines != "stamp":
             indexes.append(rr.TimeColumn(
@@ -671,27 +736,29 @@ class SinkStream:
             ))  # fmt: skip
         if buf.with_frame:
             indexes.append(rr.TimeColumn(TIMELINE_FRAME, sequence=np.asarray(buf.frame)))
-        stream = self.stream
-        if buf.kind == _SCALARS:
-            values = np.asarray(buf.payload, dtype=np.float64).reshape(n, -1)
+        return indexes
+
+    def flush_rows(self, key: tuple[Any, str]) -> None:
+        """Send the buffered rows of ``key`` (archetype, entity) with ``send_columns``."""
+        buf = self.rows.pop(key, None)
+        if buf is None or not buf.log_time_ns:
+            return
+        indexes = self._indexes(buf)
+        if buf.archetype is rr.Scalars:
+            values = np.asarray(buf.values[0], dtype=np.float64).reshape(len(buf.log_time_ns), -1)
             self.send_scalars(buf.entity, indexes, values, buf.names)
-        elif buf.kind == _POINTS:
-            lengths = [int(p.shape[0]) for p in buf.payload]
-            positions = np.concatenate(buf.payload, axis=0).reshape(-1, 3)
-            stream.send_columns(
-                buf.entity,
-                indexes=indexes,
-                columns=rr.Points3D.columns(positions=positions).partition(lengths),
-            )
-        else:
-            origins = np.asarray([p[0] for p in buf.payload], dtype=np.float64).reshape(n, 3)
-            vectors = np.asarray([p[1] for p in buf.payload], dtype=np.float64).reshape(n, 3)
-            ones = [1] * n
-            columns = [
-                *rr.Points3D.columns(positions=origins).partition(ones),
-                *rr.Arrows3D.columns(origins=origins, vectors=vectors).partition(ones),
-            ]
-            stream.send_columns(buf.entity, indexes=indexes, columns=columns)
+            return
+        columns: list[Any] = []
+        for name, rows in zip(buf.fields, buf.values, strict=True):
+            lengths = [len(v) for v in rows]
+            if isinstance(rows[0], np.ndarray) and all(isinstance(v, np.ndarray) for v in rows):
+                data: Any = np.concatenate(rows, axis=0)
+            elif name == "strips":
+                data = _strips_array([st for v in rows for st in v])
+            else:
+                data = [item for v in rows for item in v]
+            columns.extend(buf.archetype.columns(**{name: data}).partition(lengths))
+        self.recording.send_columns(buf.entity, indexes=indexes, columns=columns)
 
     def send_scalars(
         self, entity: str, indexes: list[rr.TimeColumn], values: F64, names: tuple[str, ...]
@@ -713,11 +780,11 @@ class SinkStream:
             self.styled.add(entity)
             self.series_entities.setdefault(entity, k)
         column = values[:, 0] if values.shape[1] == 1 else values
-        self.stream.send_columns(entity, indexes=indexes,
-                                 columns=rr.Scalars.columns(scalars=column))  # fmt: skip
+        self.recording.send_columns(entity, indexes=indexes,
+                                    columns=rr.Scalars.columns(scalars=column))  # fmt: skip
 
     def flush(self) -> None:
         """Send every buffered row and flush the stream."""
         for key in list(self.rows):
             self.flush_rows(key)
-        self.stream.flush()
+        self.recording.flush()

@@ -273,18 +273,21 @@ def test_sonar_ranges_as_scalars_and_cones(shared_dir: Path, tmp_path: Path) -> 
         assert len(scalars) == len(mine) == 199
         valid = [m.data.min_range <= m.data.range <= m.data.max_range for m in mine]
         cones = entity.rows("Mesh3D:vertex_positions")
-        assert len(cones) == sum(valid)
-        for value, msg, ok in zip(scalars, mine, valid, strict=True):
+        # one cone per reading; an invalid one collapses to its apex (nothing drawn)
+        assert len(cones) == len(mine)
+        for value, msg, ok, cone in zip(scalars, mine, valid, cones, strict=True):
+            extent = np.abs(np.asarray(cone, dtype=np.float64)).max()
             if ok:
                 assert value[0] == pytest.approx(msg.data.range, rel=1e-6)
+                np.testing.assert_allclose(np.asarray(cone)[1:, 0], msg.data.range, rtol=1e-6)
             else:
-                assert math.isnan(value[0])
-        if any(valid):
-            first = next(m for m, ok in zip(mine, valid, strict=True) if ok)
-            apex_to_base = np.asarray(cones[0], dtype=np.float64)[1:, 0]
-            np.testing.assert_allclose(apex_to_base, first.data.range, rtol=1e-6)
-    # ultrasonic_l1 reports inf throughout: no cone at all, only cleared
-    assert not data["/topics/water_uavcan_master/ultrasonic_l1"].rows("Mesh3D:vertex_positions")
+                assert math.isnan(value[0]) and extent == 0.0
+        # the triangles and colour are static, once
+        assert len(entity.static["Mesh3D:triangle_indices"]) == 1
+        assert entity.static["Mesh3D:albedo_factor"] == [[0x50A0FF6E]]
+    # ultrasonic_l1 reports inf throughout: every cone collapsed
+    l1 = data["/topics/water_uavcan_master/ultrasonic_l1"].rows("Mesh3D:vertex_positions")
+    assert l1 and all(np.abs(np.asarray(c)).max() == 0.0 for c in l1)
 
 
 # --------------------------------------------------------------------------------------------
