@@ -292,20 +292,10 @@ def view(
     """Log a raw recording to Rerun (headless with --rrd, or a live viewer)."""
     if not (rrd or spawn or connect_url or serve_web):
         raise click.UsageError("give --rrd PATH, --spawn, --connect URL or --serve-web")
-    # pyarrow imports pandas (a second of start-up) the first time Rerun hands it a Python
-    # list, only to ask whether it is a pandas object; nothing in view is. pyarrow tries again
-    # when pandas is really asked for, after view.
-    hide_pandas = "pandas" not in sys.modules
-    if hide_pandas:
-        sys.modules["pandas"] = None  # type: ignore[assignment]
-    try:
-        _view(paths, rrd=rrd, spawn=spawn, connect_url=connect_url, serve_web=serve_web,
-              topics=topics, start=start, end=end, timeline=timeline,
-              stamp_tolerance=stamp_tolerance, attach=attach, cloud_stride=cloud_stride,
-              salvage=salvage)
-    finally:
-        if hide_pandas and sys.modules.get("pandas", False) is None:
-            del sys.modules["pandas"]
+    _view(paths, rrd=rrd, spawn=spawn, connect_url=connect_url, serve_web=serve_web,
+          topics=topics, start=start, end=end, timeline=timeline,
+          stamp_tolerance=stamp_tolerance, attach=attach, cloud_stride=cloud_stride,
+          salvage=salvage)
 
 
 def _view(paths: Sequence[Path], *, rrd: Path | None, spawn: bool, connect_url: str | None,

@@ -6,6 +6,7 @@ views share one.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import zlib
@@ -92,6 +93,7 @@ def viewer_executable() -> str | None:
 # --------------------------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=8192)
 def escape_path(path: str) -> str:
     """Each ``/``-separated part of ``path`` escaped for Rerun (empty parts dropped)."""
     parts = [p for p in path.split("/") if p]
@@ -667,11 +669,12 @@ class SinkStream:
         key = (archetype, entity)
         buf = self.rows.get(key)
         with_frame = frame_index is not None
+        field_names = tuple(fields)
         if buf is None or buf.with_frame != with_frame or buf.names != names or (
-                len(buf.fields) != len(fields) or not all(map(str.__eq__, buf.fields, fields))):
+                buf.fields != field_names):
             if buf is not None:
                 self.flush_rows(key)
-            buf = _Rows(archetype=archetype, entity=entity, fields=tuple(fields),
+            buf = _Rows(archetype=archetype, entity=entity, fields=field_names,
                         with_frame=with_frame, names=names,
                         values=[[] for _ in fields])  # fmt: skip
             self.rows[key] = buf
