@@ -267,7 +267,7 @@ def _log_projections(det_cfg: PipelineConfig, calib: Path, rec: Path, sink: Any,
     logged = 0
     with Runner(cfg, sink=sink, prefix="projection") as runner:
         for stamp in stamps_ns:
-            runner.seek(stamp)
+            runner.seek(stamp_ns=stamp)
             if runner.step() is not None:
                 logged += 1
     return logged

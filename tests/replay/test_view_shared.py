@@ -10,6 +10,7 @@ import pytest
 from rrd_helpers import child_frame_owners, load_rrd
 from scenes import SHARED_RECORDINGS
 
+from replay.cli import main
 from replay.rerun_sink import topic_entity
 from replay.sources import open_recording
 from replay.tf_links import TF_TYPES
@@ -63,3 +64,13 @@ def test_every_topic_is_shown_or_named(name: str, shared_dir: Path, tmp_path: Pa
 def test_shipped_recordings(name: str, shipped_dir: Path, tmp_path: Path) -> None:
     shown, not_shown, _line = _check(shipped_dir / name, tmp_path)
     assert not_shown == 0 and "/ground_truth/pose" in shown
+
+
+def test_cli_view_of_a_shipped_recording_says_only_what_it_logged(
+        shipped_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Rerun's own warnings (a batch it could not convert drops that data) reach stderr as
+    'fusion-replay: warning:' lines: a clean recording has none, only the summary."""
+    rrd = tmp_path / "indoor.rrd"
+    assert main(["view", str(shipped_dir / "indoor_test.mcap"), "--rrd", str(rrd)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("logged 2702 messages of 13 topics"), err
