@@ -3,12 +3,22 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 
-.PHONY: install demo test lint bench clean fuzz driving tracking kitti-tracking
+.PHONY: install install-test demo test lint bench clean fuzz driving tracking kitti-tracking
 
+# What the product needs (no test tools, no Ray): `make demo` and the CLI.
 $(STAMP): pyproject.toml constraints.txt Makefile
+	@echo "make: creating $(VENV)/ and installing fusion-replay with its dependencies (torch CPU, rerun, ...): a few minutes the first time"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -c constraints.txt -e .
+	touch $(STAMP)
+	@echo "make: installed; run the CLI as $(BIN)/fusion-replay (or 'source $(BIN)/activate', then fusion-replay)"
+
+# The test suite's tools and reference implementations, and Ray for `compare --executor ray`.
+$(TEST_STAMP): $(STAMP)
+	@echo "make: installing the test tools and the reference implementations (pytest, ruff, mypy, motmetrics, pycocotools, TrackEval, evo, boxmot, Ray)"
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,ray]'
 	@# TrackEval is a test-only reference; its PyPI metadata asks for opencv-python, which would
 	@# overwrite the headless build, so it goes in without dependencies (numpy, scipy are here).
@@ -20,9 +30,11 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 	@# boxmot (ByteTrack/OC-SORT parity): its metadata pulls opencv-python, torchvision and timm;
 	@# the two trackers import with what the test extra already brings (lapx, rich, filterpy).
 	$(BIN)/python -m pip install -q --no-deps 'boxmot==25.0.0'
-	touch $(STAMP)
+	touch $(TEST_STAMP)
 
 install: $(STAMP)
+
+install-test: $(TEST_STAMP)
 
 demo: install
 	$(BIN)/fusion-replay demo --out out/demo
@@ -43,14 +55,14 @@ kitti-tracking: install
 	nice -n 10 $(BIN)/python examples/run_comparison.py kitti-tracking --out out/kitti-tracking \
 		--kitti-root $(KITTI_TRACKING)
 
-lint: install
+lint: install-test
 	$(BIN)/ruff check replay fusion metrics tests benchmarks examples
 	$(BIN)/mypy
 
-test: install lint
+test: install-test lint
 	$(BIN)/python -m pytest -q
 
-bench: install
+bench: install-test
 	$(BIN)/python benchmarks/decode.py
 
 clean:

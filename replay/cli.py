@@ -16,7 +16,7 @@ from typing import Any
 import click
 
 from replay import progress
-from replay.errors import FusionReplayError, one_line
+from replay.errors import WARNING_PREFIX, FusionReplayError, one_line
 
 __all__ = ["main"]
 
@@ -25,8 +25,15 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "info": ("replay.commands", "info", "Summarise recordings: format, duration, topics."),
     "view": ("replay.commands", "view", "Log a raw recording to Rerun."),
     "run": ("replay.commands", "run", "Run a pipeline (TOML) over its recordings."),
+    "echo": ("replay.everyday", "echo", "Print messages of a recording (text or JSON lines)."),
+    "filter": ("replay.everyday", "filter_cmd",
+               "Copy topics and a time range into a new recording (schemas kept)."),
+    "reindex": ("replay.everyday", "reindex", "Rebuild the index of a damaged recording."),
+    "modules": ("replay.modules_cli", "modules",
+                "List the registered modules: inputs, outputs, parameters."),
     "simulate": ("replay.simulate.cli", "simulate", "Generate recordings with the simulators."),
-    "convert": ("replay.convert.cli", "convert", "Convert datasets (KITTI) into recordings."),
+    "convert": ("replay.convert.cli", "convert",
+                "Convert recordings (bag, mcap, ros2) and datasets (KITTI)."),
     "train": ("fusion.cli", "train", "Train a fusion network from recordings with ground truth."),
     "demo": ("metrics.demo", "demo", "The indoor fusion demo: four strategies, RMSE table."),
     "metrics": ("metrics.cli", "metrics", "Score predictions against ground truth."),
@@ -98,7 +105,7 @@ def _show_warning(
     message: Warning | str, category: type[Warning], filename: str, lineno: int,
     file: Any = None, line: str | None = None,
 ) -> None:
-    click.echo(f"fusion-replay: warning: {one_line(str(message))}", err=True)
+    click.echo(f"{WARNING_PREFIX}{one_line(str(message))}", err=True)
 
 
 def main(argv: list[str] | None = None) -> int:

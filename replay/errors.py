@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 
 __all__ = [
+    "WARNING_PREFIX",
     "ConfigError",
     "FusionReplayError",
     "ModuleConfigError",
@@ -23,6 +24,10 @@ __all__ = [
     "one_line",
 ]
 
+
+WARNING_PREFIX = "fusion-replay: warning: "
+"""How the CLI starts a line that warns (the command goes on; errors start
+``fusion-replay: error:``)."""
 
 _BREAKS = re.compile(r"\s*[\r\n]+\s*")
 

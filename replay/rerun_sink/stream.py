@@ -6,7 +6,10 @@ views share one.
 
 from __future__ import annotations
 
+import functools
 import math
+import sys
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +29,7 @@ __all__ = [
     "SERIES_FLUSH_ROWS",
     "TIMELINE_FRAME",
     "TIMELINE_LOG_TIME",
+    "TIMELINE_MODES",
     "TIMELINE_STAMP",
     "RerunSinkError",
     "SinkStream",
@@ -34,13 +38,18 @@ __all__ = [
     "frame_entity",
     "join_path",
     "topic_entity",
+    "viewer_executable",
 ]
 
 TIMELINE_LOG_TIME = "log_time"
 TIMELINE_STAMP = "stamp"
 TIMELINE_FRAME = "frame"
+TIMELINE_MODES = ("both", "log", "stamp")
+"""``--timeline``: raw messages and products on ``log_time`` and ``stamp``, or on one of them."""
 SERIES_FLUSH_ROWS = 4096
-"""Buffered scalar rows per entity before they are sent with ``send_columns`` (file only)."""
+"""Buffered rows per entity before they are sent with ``send_columns`` (file only)."""
+BATCH_FLUSH_BYTES = 1 << 20
+"""Buffered array bytes per entity (scans, clouds, cones) before they are sent (file only)."""
 LIVE_SERIES_FLUSH_ROWS = 32
 """The same with a live viewer, so that plots follow the replay."""
 
@@ -52,6 +61,18 @@ F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
 
 _CONE_SEGMENTS = 16
+TRAJECTORY = "trajectory"
+"""The child entity of a pose topic that holds its path (one segment per message)."""
+_TRAIL_COLOR = (255, 190, 40)
+FRAME_AXES_M = 0.2
+"""Length of the axes drawn for every TF frame."""
+TF_PATH_MIN_M = 0.01
+"""A dynamic TF frame's path is drawn once it has moved this far from where it started."""
+SERIES_COLORS: tuple[tuple[int, int, int], ...] = (
+    (230, 75, 60), (70, 170, 70), (60, 120, 230), (240, 170, 30), (160, 90, 220),
+    (30, 190, 200), (220, 90, 160), (140, 140, 140), (180, 200, 60),
+)
+"""Series colours, cycled per column (x red, y green, z blue for the first entity)."""
 GRID_UNKNOWN_GREY = 205
 """The grey of unknown cells in grid images (as map_server's 205)."""
 
@@ -60,11 +81,19 @@ class RerunSinkError(ReplayError):
     """The Rerun sink cannot be set up, write its output, or log a value it was given."""
 
 
+def viewer_executable() -> str | None:
+    """The ``rerun`` viewer installed beside this Python (a venv's ``bin/``), else ``None``
+    (Rerun then looks on ``PATH``)."""
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else None
+
+
 # --------------------------------------------------------------------------------------------
 # Entity paths
 # --------------------------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=8192)
 def escape_path(path: str) -> str:
     """Each ``/``-separated part of ``path`` escaped for Rerun (empty parts dropped)."""
     parts = [p for p in path.split("/") if p]
@@ -162,31 +191,50 @@ def stamp_to_ns(stamp: Any) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
+def _legend(entity: str, names: Sequence[str]) -> list[str]:
+    """Series names prefixed with their topic (``turtle1/cmd_vel vx``), so that one plot of
+    several topics tells them apart."""
+    if not entity.startswith("topics/"):
+        return list(names)
+    topic = entity.removeprefix("topics/").rsplit("/", 1)[0]
+    return [f"{topic} {n}" for n in names]
+
+
 # --------------------------------------------------------------------------------------------
 # Buffered rows, sent with send_columns
 # --------------------------------------------------------------------------------------------
 
-_SCALARS = "scalars"
-_POINTS = "points"
-_POSE = "pose"
+def _strips_array(strips: Sequence[npt.ArrayLike]) -> Any:
+    """Line strips as the Arrow array of Rerun's ``LineStrip3D`` component, built from one flat
+    array (Rerun's own conversion walks every strip in Python)."""
+    import pyarrow as pa  # type: ignore[import-untyped]
+
+    dtype = rr.components.LineStrip3DBatch([]).as_arrow_array().type
+    arrays = [np.asarray(st, dtype=np.float32).reshape(-1, 3) for st in strips]
+    offsets = np.zeros(len(arrays) + 1, dtype=np.int32)
+    np.cumsum([a.shape[0] for a in arrays], out=offsets[1:])
+    flat = np.concatenate(arrays) if arrays else np.zeros((0, 3), dtype=np.float32)
+    points = pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1), type=pa.float32()),
+                                               type=dtype.value_type)  # fmt: skip
+    return pa.ListArray.from_arrays(pa.array(offsets, type=pa.int32()), points, type=dtype)
 
 
 @dataclass(slots=True)
 class _Rows:
-    """Rows of one entity and kind waiting for ``send_columns``, each with its own times.
+    """Rows of one archetype at one entity waiting for ``send_columns``, each with its own
+    times; per field, one array (or list) of the row's instances per row."""
 
-    Payload per kind: ``scalars`` a sequence of floats; ``points`` an ``(N, 3) float32`` array;
-    ``pose`` a (position, heading vector) pair of 3-tuples.
-    """
-
-    kind: str
+    archetype: Any
     entity: str
-    names: tuple[str, ...]
+    fields: tuple[str, ...]
     with_frame: bool
+    names: tuple[str, ...] = ()
+    """Series names (scalar rows only)."""
     log_time_ns: list[int] = field(default_factory=list)
     stamp_ns: list[int] = field(default_factory=list)
     frame: list[int] = field(default_factory=list)
-    payload: list[Any] = field(default_factory=list)
+    values: list[list[Any]] = field(default_factory=list)
+    nbytes: int = 0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -204,7 +252,8 @@ class SinkStream:
     frame and times, the TF frames seen, buffered rows, caches. Converters draw with its
     methods; :class:`~replay.rerun_sink.RerunSink` is the public face."""
 
-    stream: rr.RecordingStream
+    recording: rr.RecordingStream
+    """The recording stream; :attr:`stream` is the same with the current times set on it."""
     rrd_path: Path | None
     frame_index: int | None = None
     frame_stamp_ns: int | None = None
@@ -216,35 +265,94 @@ class SinkStream:
     entity_frames: dict[str, str] = field(default_factory=dict)
     tf_parents: dict[str, str] = field(default_factory=dict)
     tf_rooted: set[str] = field(default_factory=set)
-    unconnected: set[str] = field(default_factory=set)
+    defer_roots: bool = False
+    """Link frames without a parent to the entity root only when the sink closes (a file: the
+    static link then holds for the whole recording, and a frame whose parent comes later is
+    never a root, without reading the TF tree first)."""
+    pending_roots: set[str] = field(default_factory=set)
+    declared_parents: dict[str, str] = field(default_factory=dict)
+    """Child → parent of every frame with a parent somewhere in the recording (declared before
+    logging): never linked as roots, so that no frame is ever both a root and a child."""
+    frame_users: dict[str, set[str]] = field(default_factory=dict)
+    """Frame → the topics (or product entities) whose data are drawn in it."""
+    current_topic: str = ""
+    timelines: str = "both"
+    """Timelines rows are logged on: ``both`` (``log_time`` and ``stamp``), ``log`` or
+    ``stamp`` (the ``frame`` sequence whenever there is a frame)."""
     image_entities: set[str] = field(default_factory=set)
     """Entities holding 2D images: kept out of 3D views, each shown in a 2D view."""
     batch_rows: int = 1
     series_rows: int = 4096
-    rows: dict[tuple[str, str], _Rows] = field(default_factory=dict)
+    cloud_stride: int = 1
+    """Point clouds keep every n-th point (``--decimate-clouds``; 1 keeps them whole)."""
+    rows: dict[tuple[Any, str], _Rows] = field(default_factory=dict)
+    times_pending: bool = False
+    static_logged: set[tuple[str, str]] = field(default_factory=set)
+    """(entity, what) of the static parts (colours, sizes, mesh indices) logged once."""
     styled: set[str] = field(default_factory=set)
+    series_entities: dict[str, int] = field(default_factory=dict)
+    """Every scalar entity and its column count (the blueprint groups them by unit)."""
+    trails: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    """The last position of every trajectory entity (the next segment starts there)."""
+    trajectory_entities: set[str] = field(default_factory=set)
+    geo_entities: set[str] = field(default_factory=set)
+    """Entities holding ``GeoPoints`` (shown in a map view)."""
+    tf_first: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    """The first translation of every dynamic TF child (its path starts there)."""
+    last_text: dict[str, str] = field(default_factory=dict)
+    """The last text logged per entity by converters that log text only when it changes."""
+    """Entities drawn with all their history up to the time cursor (growing lines)."""
     last_logged: dict[str, tuple[int, int]] = field(default_factory=dict)
     scan_angles: dict[tuple[float, float, int], tuple[F64, F64]] = field(default_factory=dict)
     cones: dict[float, tuple[F32, npt.NDArray[np.uint32]]] = field(default_factory=dict)
+    ellipsoids: dict[tuple[bytes, float], tuple[F64, F64] | None] = field(default_factory=dict)
+    """Covariance (bytes, sigma) → ellipsoid half sizes and quaternion (``None``: not drawn)."""
     counts: dict[str, int] = field(default_factory=dict)
+    topic_entities: dict[str, str] = field(default_factory=dict)
+    """Topic → its entity path (escaping every part is dear per message)."""
     closed: bool = False
 
     # -- time ------------------------------------------------------------------------------
 
     def set_times(self, *, log_time_ns: int, stamp_ns: int, frame_index: int | None) -> None:
-        """The times of what is logged next (``frame_index`` ``None``: off the frame line)."""
+        """The times of what is logged next (``frame_index`` ``None``: off the frame line).
+
+        Rows (:meth:`row`) carry these times in their own columns; the recording stream gets
+        them only when something is logged on it directly (:attr:`stream`)."""
         self.now_log_time_ns = int(log_time_ns)
         self.now_stamp_ns = int(stamp_ns)
         self.now_frame_index = frame_index
-        stream = self.stream
-        stream.set_time(TIMELINE_LOG_TIME, timestamp=_ts(log_time_ns))
-        stream.set_time(TIMELINE_STAMP, timestamp=_ts(stamp_ns))
+        self.times_pending = True
+
+    @property
+    def stream(self) -> rr.RecordingStream:
+        """The recording stream, at the times of the last :meth:`set_times`."""
+        if self.times_pending:
+            self._apply_times()
+        return self.recording
+
+    def _apply_times(self) -> None:
+        self.times_pending = False
+        stream = self.recording
+        log_time_ns, stamp_ns, frame_index = (self.now_log_time_ns, self.now_stamp_ns,
+                                              self.now_frame_index)  # fmt: skip
+        if self.timelines != "stamp":
+            stream.set_time(TIMELINE_LOG_TIME, timestamp=_ts(log_time_ns))
+        if self.timelines != "log":
+            stream.set_time(TIMELINE_STAMP, timestamp=_ts(stamp_ns))
         if frame_index is not None:
             stream.set_time(TIMELINE_FRAME, sequence=int(frame_index))
             self.frame_timeline_on = True
         elif self.frame_timeline_on:
             stream.disable_timeline(TIMELINE_FRAME)
             self.frame_timeline_on = False
+
+    def text_changed(self, entity: str, text: str) -> bool:
+        """Whether ``text`` differs from the last one noted for ``entity`` (and note it)."""
+        if self.last_text.get(entity) == text:
+            return False
+        self.last_text[entity] = text
+        return True
 
     def count(self, key: str) -> None:
         self.counts[key] = self.counts.get(key, 0) + 1
@@ -257,21 +365,16 @@ class SinkStream:
         if not name:
             return
         frames = self.entity_frames
+        self.frame_users.setdefault(name, set()).add(self.current_topic or entity)
         if frames.get(entity) != name:
             self.stream.log(entity, rr.CoordinateFrame(name))
             frames[entity] = name
-            if name not in self.tf_parents and name not in self.tf_rooted:
+            if not self.has_parent(name) and name not in self.tf_rooted:
                 # Not (yet) in the TF tree: hang it below the entity root, so that its data is
                 # shown instead of the view failing on an unreachable frame. A transform that
-                # arrives later replaces the link (see log_transform); frames still unconnected
+                # arrives later replaces the link (see log_transform); frames still unlinked
                 # when the sink closes get a warning in the log view.
-                self.stream.log(
-                    _root_link_entity(name),
-                    rr.Transform3D(parent_frame=ROOT_FRAME, child_frame=name),
-                    static=True,
-                )
-                self.tf_rooted.add(name)
-                self.unconnected.add(name)
+                self._root(name)
 
     def log_transform(
         self,
@@ -296,35 +399,118 @@ class SinkStream:
             stamp_ns=stamp_ns,
             frame_index=self.frame_index,
         )
-        self.stream.log(
-            frame_entity(child),
-            rr.Transform3D(
-                translation=[float(v) for v in translation_m],
-                quaternion=rr.Quaternion(xyzw=normalised_quat(rotation_xyzw)),
-                parent_frame=parent,
-                child_frame=child,
-            ),
-            static=static,
-        )
+        translation = [float(v) for v in translation_m]
+        quaternion = normalised_quat(rotation_xyzw)
+        if static:
+            self.stream.log(
+                frame_entity(child),
+                rr.Transform3D(translation=translation, quaternion=rr.Quaternion(xyzw=quaternion),
+                               parent_frame=parent, child_frame=child),
+                static=True,
+            )  # fmt: skip
+        else:
+            self.row(frame_entity(child), rr.Transform3D,
+                     translation=np.array([translation], dtype=np.float64),
+                     quaternion=np.array([quaternion], dtype=np.float64),
+                     parent_frame=[parent], child_frame=[child])  # fmt: skip
+        if child not in self.tf_parents:
+            self._frame_axes(child)
         self.tf_parents[child] = parent
-        self.unconnected.discard(child)
+        if not static:
+            self._tf_path(parent, child, translation_m)
         if child in self.tf_rooted:
-            # No longer a root: drop its static link to the entity root.
+            # No longer a root: drop its static link to the entity root. (Only where the tree
+            # was not declared up front, see RerunSink.declare_tf; the viewer may still see
+            # the frame defined twice.)
             self.stream.log(_root_link_entity(child), rr.Clear(recursive=False), static=True)
             self.tf_rooted.discard(child)
-        if parent not in self.tf_parents and parent not in self.tf_rooted:
+        if not self.has_parent(parent) and parent not in self.tf_rooted:
             # A tree root: hang it below the entity root so that the default view shows it.
-            self.stream.log(
-                _root_link_entity(parent),
-                rr.Transform3D(parent_frame=ROOT_FRAME, child_frame=parent),
-                static=True,
-            )
-            self.tf_rooted.add(parent)
+            self._root(parent)
+
+    def _root(self, frame: str) -> None:
+        """Link ``frame`` to the entity root (static), now, or at :meth:`link_roots` when the
+        roots are deferred (a file: only frames that never got a parent are linked)."""
+        if self.defer_roots:
+            self.pending_roots.add(frame)
+            return
+        self.recording.log(_root_link_entity(frame),
+                           rr.Transform3D(parent_frame=ROOT_FRAME, child_frame=frame),
+                           static=True)  # fmt: skip
+        self.tf_rooted.add(frame)
+
+    def link_roots(self) -> None:
+        """Link the deferred roots that have no parent by now (before the sink closes)."""
+        pending, self.pending_roots = self.pending_roots, set()
+        self.defer_roots = False
+        for frame in sorted(pending):
+            if not self.has_parent(frame) and frame not in self.tf_rooted:
+                self._root(frame)
+
+    def _frame_axes(self, frame: str) -> None:
+        """The frame's axes (x red, y green, z blue, 0.2 m), once, at ``tf_axes/<frame>``."""
+        length = FRAME_AXES_M
+        self.stream.log(
+            "tf_axes/" + rr.escape_entity_path_part(frame),
+            rr.CoordinateFrame(frame),
+            rr.Arrows3D(origins=np.zeros((3, 3)), vectors=np.eye(3) * length,
+                        colors=[(230, 60, 60), (60, 200, 60), (60, 110, 240)],
+                        labels=[frame, "", ""], show_labels=False),
+            static=True,
+        )
+
+    def _tf_path(self, parent: str, child: str, translation_m: Sequence[float]) -> None:
+        """The path of a moving frame in its parent (``tf_paths/<child>/trajectory``), drawn
+        once it has moved more than :data:`TF_PATH_MIN_M` (a joint turning in place has none)."""
+        entity = "tf_paths/" + rr.escape_entity_path_part(child)
+        p = tuple(float(v) for v in translation_m)
+        first = self.tf_first.setdefault(child, p)
+        key = f"{entity}/trajectory@{parent}"
+        if key not in self.trails:
+            if math.dist(first, p) <= TF_PATH_MIN_M:
+                return
+            self.trails[key] = (first[0], first[1], first[2])
+        self.trajectory(entity, frame_id=parent, position_m=p)
+
+    def trajectory(self, entity: str, *, frame_id: str, position_m: Sequence[float]) -> None:
+        """Extend the path of ``entity`` by a segment to ``position_m`` (in ``frame_id``).
+
+        The blueprint shows ``<entity>/trajectory`` with all its history up to the time
+        cursor, so the line grows as the replay advances and shrinks when stepping back, from
+        one segment per message (not the whole path again at every message)."""
+        path = f"{entity}/{TRAJECTORY}"
+        p = (float(position_m[0]), float(position_m[1]), float(position_m[2]))
+        if not all(math.isfinite(v) for v in p):
+            return
+        key = f"{path}@{frame_id}"
+        prev = self.trails.get(key)
+        self.trails[key] = p
+        self.ensure_frame(path, frame_id)
+        self.trajectory_entities.add(path)
+        if prev is None:
+            return
+        self.static_once(path, "trail", lambda: rr.LineStrips3D.from_fields(
+            colors=[_TRAIL_COLOR], radii=rr.Radius.ui_points(2.0)))  # fmt: skip
+        self.row(path, rr.LineStrips3D, strips=[np.array([prev, p], dtype=np.float64)])
+
+    def has_parent(self, frame: str) -> bool:
+        """Whether ``frame`` is a child in the TF tree (logged or declared)."""
+        return frame in self.tf_parents or frame in self.declared_parents
 
     def log_tf_message(self, msg: Message) -> None:
-        """Log every transform of a ``tf2_msgs/TFMessage`` (``/tf_static`` as static)."""
+        """Log every transform of a ``tf2_msgs/TFMessage`` (``/tf_static`` as static).
+
+        Every child of the message counts as having a parent before any edge is logged, so a
+        message that lists a child's edge before its parent's (as Nav2's ``/tf_static`` does)
+        never makes that parent a root."""
         static = msg.topic.rstrip("/").endswith("tf_static")
-        for tr in msg.data.transforms:
+        transforms = list(msg.data.transforms)
+        for tr in transforms:
+            child = _frame_name(str(tr.child_frame_id))
+            parent = _frame_name(str(tr.header.frame_id))
+            if child and parent and child != parent:
+                self.declared_parents.setdefault(child, parent)
+        for tr in transforms:
             stamp = getattr(tr.header, "stamp", None)
             stamp_ns = stamp_to_ns(stamp) if stamp is not None else msg.stamp_ns
             t = tr.transform
@@ -369,24 +555,26 @@ class SinkStream:
         pts[:, 0] = rv * trig[0][ok]
         pts[:, 1] = rv * trig[1][ok]
         self.ensure_frame(entity, frame_id)
-        if self.batch_rows > 1:
-            self._buffer_now(_POINTS, entity, pts)
-        else:
-            self.stream.log(entity, rr.Points3D(pts))
+        self.row(entity, rr.Points3D, positions=pts)
 
     def points(self, entity: str, frame_id: str, pts: F32, colors: U8 | None) -> None:
+        """A point cloud (every ``cloud_stride``-th point) in its frame."""
         self.ensure_frame(entity, frame_id)
-        self.stream.log(entity, rr.Points3D(pts, colors=colors))
+        if self.cloud_stride > 1:
+            pts = pts[:: self.cloud_stride]
+            colors = colors[:: self.cloud_stride] if colors is not None else None
+        if colors is None:
+            self.row(entity, rr.Points3D, positions=np.asarray(pts, dtype=np.float32))
+        else:
+            self.row(entity, rr.Points3D, positions=np.asarray(pts, dtype=np.float32),
+                     colors=np.asarray(colors, dtype=np.uint8))  # fmt: skip
 
     def cone(
         self, entity: str, *, frame_id: str, range_m: float, field_of_view_rad: float
     ) -> None:
-        """A range sensor's cone along +x (cleared while the range is invalid)."""
-        stream = self.stream
+        """A range sensor's cone along +x (collapsed to its apex, so not drawn, while the range
+        is invalid). The triangles and colour are static, logged once per entity."""
         self.ensure_frame(entity, frame_id)
-        if not math.isfinite(range_m) or range_m <= 0.0:
-            stream.log(entity, rr.Clear(recursive=False))
-            return
         key = round(float(field_of_view_rad), 6)
         cone = self.cones.get(key)
         if cone is None:
@@ -400,14 +588,12 @@ class SinkStream:
             tris = np.stack([np.zeros_like(idx), idx, np.roll(idx, -1)], axis=-1)
             cone = (verts, tris)
             self.cones[key] = cone
-        stream.log(
-            entity,
-            rr.Mesh3D(
-                vertex_positions=cone[0] * np.float32(range_m),
-                triangle_indices=cone[1],
-                albedo_factor=[80, 160, 255, 110],
-            ),
-        )
+        tris = cone[1]
+        self.static_once(entity, "cone", lambda: rr.Mesh3D.from_fields(
+            triangle_indices=tris, albedo_factor=[80, 160, 255, 110]))  # fmt: skip
+        valid = math.isfinite(range_m) and range_m > 0.0
+        self.row(entity, rr.Mesh3D,
+                 vertex_positions=cone[0] * np.float32(range_m if valid else 0.0))
 
     def pose_marker(
         self,
@@ -423,12 +609,10 @@ class SinkStream:
         t = [float(v) for v in translation_m]
         hx, hy, hz = _quat_rotate_x(rotation_xyzw)
         heading = [hx * arrow_m, hy * arrow_m, hz * arrow_m]
-        if self.batch_rows > 1:
-            self._buffer_now(_POSE, entity, (t, heading))
-        else:
-            self.stream.log(
-                entity, rr.Points3D([t]), rr.Arrows3D(origins=[t], vectors=[heading])
-            )
+        origin = np.array([t], dtype=np.float64)
+        self.row(entity, rr.Points3D, positions=origin)
+        self.row(entity, rr.Arrows3D, origins=origin,
+                 vectors=np.array([heading], dtype=np.float64))
 
     def image(self, entity: str, image: Any) -> None:
         """A 2D image archetype (kept out of the 3D views, given a 2D view)."""
@@ -468,34 +652,65 @@ class SinkStream:
 
     # -- series ----------------------------------------------------------------------------
 
-    def _buffer_rows(
-        self,
-        kind: str,
-        entity: str,
-        payload: Any,
-        *,
-        names: tuple[str, ...] = (),
-        log_time_ns: int,
-        stamp_ns: int,
-        frame_index: int | None,
-    ) -> None:
-        key = (kind, entity)
+    def row(self, entity: str, archetype: Any, *, times: tuple[int, int, int | None] | None
+            = None, names: tuple[str, ...] = (), **fields: Any) -> None:
+        """One row of ``archetype`` (its ``fields``: an array or list of the row's instances
+        each) at ``entity``, at ``times`` (log time, stamp, frame) or the current ones.
+
+        Rows of one entity and archetype are sent together with ``send_columns``, each with
+        its own times, when ``batch_rows`` (``series_rows`` for scalars) or
+        :data:`BATCH_FLUSH_BYTES` are reached, before a :meth:`clear` of the entity, and at
+        :meth:`flush`."""
+        if times is None:
+            log_time_ns, stamp_ns, frame_index = (self.now_log_time_ns, self.now_stamp_ns,
+                                                  self.now_frame_index)  # fmt: skip
+        else:
+            log_time_ns, stamp_ns, frame_index = times
+        key = (archetype, entity)
         buf = self.rows.get(key)
         with_frame = frame_index is not None
-        if buf is not None and (buf.with_frame != with_frame or buf.names != names):
-            self.flush_rows(key)
-            buf = None
-        if buf is None:
-            buf = _Rows(kind=kind, entity=entity, names=names, with_frame=with_frame)
+        field_names = tuple(fields)
+        if buf is None or buf.with_frame != with_frame or buf.names != names or (
+                buf.fields != field_names):
+            if buf is not None:
+                self.flush_rows(key)
+            buf = _Rows(archetype=archetype, entity=entity, fields=field_names,
+                        with_frame=with_frame, names=names,
+                        values=[[] for _ in fields])  # fmt: skip
             self.rows[key] = buf
-        buf.log_time_ns.append(int(log_time_ns))
-        buf.stamp_ns.append(int(stamp_ns))
-        if frame_index is not None:
-            buf.frame.append(int(frame_index))
-        buf.payload.append(payload)
-        limit = self.series_rows if kind == _SCALARS else self.batch_rows
-        if len(buf.payload) >= limit:
+        buf.log_time_ns.append(log_time_ns)
+        buf.stamp_ns.append(stamp_ns)
+        if with_frame:
+            buf.frame.append(frame_index)  # type: ignore[arg-type]
+        nbytes = buf.nbytes
+        for column, value in zip(buf.values, fields.values(), strict=True):
+            column.append(value)
+            nbytes += value.nbytes if isinstance(value, np.ndarray) else 16
+        buf.nbytes = nbytes
+        limit = self.series_rows if archetype is rr.Scalars else self.batch_rows
+        if len(buf.log_time_ns) >= limit or nbytes >= BATCH_FLUSH_BYTES:
             self.flush_rows(key)
+
+    def static_once(self, entity: str, what: str, make: Any) -> None:
+        """Log ``make()`` (the parts of an entity that never change: colours, sizes, mesh
+        indices) as static data at ``entity``, the first time only."""
+        key = (entity, what)
+        if key not in self.static_logged:
+            self.static_logged.add(key)
+            self.recording.log(entity, make(), static=True)
+
+    def clear(self, entity: str, *, recursive: bool = False) -> None:
+        """Clear ``entity`` (and its children when ``recursive``) at the current times: its
+        buffered rows go out first, and its frame is logged again with its next data (a
+        clear empties every component, the ``CoordinateFrame`` too)."""
+        inside = entity.rstrip("/") + "/"
+        for key in [k for k in self.rows
+                    if k[1] == entity or (recursive and k[1].startswith(inside))]:
+            self.flush_rows(key)
+        for e in [e for e in self.entity_frames
+                  if e == entity or (recursive and e.startswith(inside))]:
+            del self.entity_frames[e]
+        self.stream.log(entity, rr.Clear(recursive=recursive))
 
     def series(
         self,
@@ -508,69 +723,71 @@ class SinkStream:
         frame_index: int | None,
     ) -> None:
         """One row of a scalar series (buffered, sent with ``send_columns``)."""
-        self._buffer_rows(
-            _SCALARS, entity, values, names=names,
-            log_time_ns=log_time_ns, stamp_ns=stamp_ns, frame_index=frame_index,
-        )  # fmt: skip
+        self.series_entities.setdefault(entity, len(values))
+        self.row(entity, rr.Scalars, times=(log_time_ns, stamp_ns, frame_index), names=names,
+                 scalars=values)  # fmt: skip
 
-    def _buffer_now(self, kind: str, entity: str, payload: Any) -> None:
-        """Buffer a row at the times of the last :meth:`set_times`."""
-        self._buffer_rows(
-            kind, entity, payload,
-            log_time_ns=self.now_log_time_ns, stamp_ns=self.now_stamp_ns,
-            frame_index=self.now_frame_index,
-        )  # fmt: skip
-
-    def flush_rows(self, key: tuple[str, str]) -> None:
-        buf = self.rows.pop(key, None)
-        if buf is None or not buf.payload:
-            return
-        n = len(buf.payload)
-        indexes = [
-            rr.TimeColumn(
+    def _indexes(self, buf: _Rows) -> list[rr.TimeColumn]:
+        indexes = []
+        if self.timelines != "stamp":
+            indexes.append(rr.TimeColumn(
                 TIMELINE_LOG_TIME, timestamp=np.asarray(buf.log_time_ns).astype("datetime64[ns]")
-            ),
-            rr.TimeColumn(
+            ))  # fmt: skip
+        if self.timelines != "log":
+            indexes.append(rr.TimeColumn(
                 TIMELINE_STAMP, timestamp=np.asarray(buf.stamp_ns).astype("datetime64[ns]")
-            ),
-        ]
+            ))  # fmt: skip
         if buf.with_frame:
             indexes.append(rr.TimeColumn(TIMELINE_FRAME, sequence=np.asarray(buf.frame)))
-        stream = self.stream
-        if buf.kind == _SCALARS:
-            values = np.asarray(buf.payload, dtype=np.float64).reshape(n, -1)
+        return indexes
+
+    def flush_rows(self, key: tuple[Any, str]) -> None:
+        """Send the buffered rows of ``key`` (archetype, entity) with ``send_columns``."""
+        buf = self.rows.pop(key, None)
+        if buf is None or not buf.log_time_ns:
+            return
+        indexes = self._indexes(buf)
+        if buf.archetype is rr.Scalars:
+            values = np.asarray(buf.values[0], dtype=np.float64).reshape(len(buf.log_time_ns), -1)
             self.send_scalars(buf.entity, indexes, values, buf.names)
-        elif buf.kind == _POINTS:
-            lengths = [int(p.shape[0]) for p in buf.payload]
-            positions = np.concatenate(buf.payload, axis=0).reshape(-1, 3)
-            stream.send_columns(
-                buf.entity,
-                indexes=indexes,
-                columns=rr.Points3D.columns(positions=positions).partition(lengths),
-            )
-        else:
-            origins = np.asarray([p[0] for p in buf.payload], dtype=np.float64).reshape(n, 3)
-            vectors = np.asarray([p[1] for p in buf.payload], dtype=np.float64).reshape(n, 3)
-            ones = [1] * n
-            columns = [
-                *rr.Points3D.columns(positions=origins).partition(ones),
-                *rr.Arrows3D.columns(origins=origins, vectors=vectors).partition(ones),
-            ]
-            stream.send_columns(buf.entity, indexes=indexes, columns=columns)
+            return
+        columns: list[Any] = []
+        for name, rows in zip(buf.fields, buf.values, strict=True):
+            lengths = [len(v) for v in rows]
+            if isinstance(rows[0], np.ndarray) and all(isinstance(v, np.ndarray) for v in rows):
+                data: Any = np.concatenate(rows, axis=0)
+            elif name == "strips":
+                data = _strips_array([st for v in rows for st in v])
+            else:
+                data = [item for v in rows for item in v]
+            columns.extend(buf.archetype.columns(**{name: data}).partition(lengths))
+        self.recording.send_columns(buf.entity, indexes=indexes, columns=columns)
 
     def send_scalars(
         self, entity: str, indexes: list[rr.TimeColumn], values: F64, names: tuple[str, ...]
     ) -> None:
         """A whole scalar column ``(N,)`` or ``(N, K)`` with ``send_columns``."""
-        if names and entity not in self.styled:
-            self.stream.log(entity, rr.SeriesLines(names=list(names)), static=True)
+        if entity not in self.styled:
+            k = int(values.shape[1])
+            if k > 1:
+                # Distinct hues per column, shifted by a hash of the entity (the same in every
+                # process writing parts of one recording) so that entities sharing a plot
+                # rarely share colours. One column keeps the viewer's colour per entity.
+                shift = zlib.crc32(entity.encode())
+                colors = [SERIES_COLORS[(shift + i) % len(SERIES_COLORS)] for i in range(k)]
+                self.stream.log(entity, rr.SeriesLines(names=_legend(entity, names) or None,
+                                                       colors=colors), static=True)  # fmt: skip
+            elif names:
+                self.stream.log(entity, rr.SeriesLines(names=_legend(entity, names)),
+                                static=True)  # fmt: skip
             self.styled.add(entity)
+            self.series_entities.setdefault(entity, k)
         column = values[:, 0] if values.shape[1] == 1 else values
-        self.stream.send_columns(entity, indexes=indexes,
-                                 columns=rr.Scalars.columns(scalars=column))  # fmt: skip
+        self.recording.send_columns(entity, indexes=indexes,
+                                    columns=rr.Scalars.columns(scalars=column))  # fmt: skip
 
     def flush(self) -> None:
         """Send every buffered row and flush the stream."""
         for key in list(self.rows):
             self.flush_rows(key)
-        self.stream.flush()
+        self.recording.flush()
