@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from fusion.trackers.box3d import centre_distance, giou_3d
+from fusion.trackers.box3d import centre_distance, giou_pairs
 from fusion.trackers.core import (
     CONFIRMED,
     TENTATIVE,
@@ -74,84 +74,138 @@ class Ab3dmotParams:
     classes: Mapping[str, ClassSettings] = field(default_factory=lambda: dict(POINTRCNN_KITTI))
 
 
+_TO_STATE = np.array([0, 1, 2, 6, 3, 4, 5])
+_FROM_STATE = np.array([0, 1, 2, 4, 5, 6, 3])
+
+
 def to_state(boxes: F64) -> F64:
     """Centre boxes ``x, y, z, l, w, h, yaw`` → AB3DMOT's ``x, y, z_bottom, θ, l, w, h``."""
-    return np.stack([boxes[:, 0], boxes[:, 1], boxes[:, 2] - boxes[:, 5] / 2, boxes[:, 6],
-                     boxes[:, 3], boxes[:, 4], boxes[:, 5]], axis=1)
+    out = boxes[:, _TO_STATE]
+    out[:, 2] -= boxes[:, 5] / 2
+    return out
 
 
 def from_state(x: F64) -> F64:
-    return np.stack([x[:, 0], x[:, 1], x[:, 2] + x[:, 6] / 2, x[:, 4], x[:, 5], x[:, 6],
-                     x[:, 3]], axis=1)
-
-
-class _ClassTracker:
-    def __init__(self, settings: ClassSettings, counter: list[int], trail_length: int) -> None:
-        self.s = settings
-        self.model = Box3DModel()
-        self.table = TrackTable(trail_length=trail_length, trail_dim=3, counter=counter)
-        self.table.declare(x=np.zeros((0, 10)), P=np.zeros((0, 10, 10)))
-        self.frame = 0
-
-    def step(self, dets: Detections, ego: F64 | None) -> Report:
-        s, t = self.s, self.table
-        self.frame += 1
-        if len(t):
-            self.model.predict_in_place(t["x"], t["P"])
-            t["since_update"] = t["since_update"] + 1
-            if ego is not None:
-                t["x"][:, :3] = t["x"][:, :3] @ ego[:3, :3].T + ego[:3, 3]
-        pred = from_state(t["x"]) if len(t) else np.zeros((0, 7))
-        if s.metric == "giou_3d":
-            aff = giou_3d(dets.boxes, pred)
-            thr = s.threshold
-        else:
-            aff = -centre_distance(dets.boxes, pred)
-            thr = -s.threshold
-        aff = aff.astype(np.float32).astype(np.float64)  # AB3DMOT's affinity is float32
-        if s.algorithm == "hungarian":
-            m = match_hungarian(aff, thr, shortcut=False)
-        else:
-            m = match_greedy(-aff, -thr)
-        d, r = m.pairs[:, 0], m.pairs[:, 1]
-        if r.size:
-            t["x"][r], t["P"][r] = self.model.update(t["x"][r], t["P"][r], to_state(dets.boxes[d]))
-            t["since_update"][r] = 0
-            t["hits"][r] += 1
-            t["scores"][r] = dets.scores[d]
-            t.set_labels(r, dets, d)
-        born = dets.select(m.rows)
-        x0, P0 = self.model.initiate(to_state(born.boxes))
-        t.add(labels=list(born.labels), scores=born.scores, frame=self.frame, state=TENTATIVE,
-              hits=1, extra={"x": x0, "P": P0})
-        boxes = from_state(t["x"]) if len(t) else np.zeros((0, 7))
-        t.push_trail(boxes[:, :3])
-        hits_ok = (t["hits"] >= s.min_hits) | (self.frame <= s.min_hits)
-        t["state"] = np.where(t["hits"] >= s.min_hits, CONFIRMED, TENTATIVE).astype(np.int8)
-        reported = (t["since_update"] < s.max_age) & hits_ok
-        alive = t["since_update"] < s.max_age
-        t.keep(alive)
-        boxes = boxes[alive]
-        rows = np.flatnonzero(reported[alive]).astype(np.int64)
-        return Report(rows=rows, boxes=boxes[rows], states=t["state"][rows].copy())
+    out = x[:, _FROM_STATE]
+    out[:, 2] += x[:, 6] / 2
+    return out
 
 
 class Ab3dmotTracker:
-    """AB3DMOT-style 3D tracking, one :class:`_ClassTracker` per configured class."""
+    """AB3DMOT-style 3D tracking: one track table for every configured class (column ``cls``:
+    the class's index in ``params.classes``), each class associated on its own with its own
+    settings, ids from one counter.
+
+    Every row's filter is independent of the others, so predicting, updating and starting the
+    tracks of all classes together gives the numbers of one tracker per class; births are
+    added class by class (the classes' order, then the detections'), as one tracker per class
+    stepped in that order would number them."""
 
     def __init__(self, params: Ab3dmotParams | None = None, *, trail_length: int = 30,
                  first_id: int = 1) -> None:
         self.params = params or Ab3dmotParams()
-        self.counter = [first_id]
-        self.trackers = {name: _ClassTracker(cfg, self.counter, trail_length)
-                         for name, cfg in self.params.classes.items()}
+        self.names = tuple(self.params.classes)
+        self.settings = tuple(self.params.classes.values())
+        self._index = {name: i for i, name in enumerate(self.names)}
+        self._min_hits = np.array([s.min_hits for s in self.settings], np.int64)
+        self._max_age = np.array([s.max_age for s in self.settings], np.int64)
+        self.model = Box3DModel()
+        self.table = TrackTable(trail_length=trail_length, trail_dim=3, first_id=first_id)
+        self.table.declare(x=np.zeros((0, 10)), P=np.zeros((0, 10, 10)),
+                           cls=np.zeros(0, np.int64))
+        self.frame = 0
+
+    def rows_of(self, name: str) -> I64:
+        """The table rows of the tracks of class ``name``."""
+        return np.flatnonzero(self.table["cls"] == self._index[name]).astype(np.int64)
 
     def step(self, dets: Detections, ego: F64 | None = None) -> list[tuple[TrackTable, Report]]:
-        """Reports per class (every configured class steps every frame). ``ego``: the 4×4
-        transform from the previous frame's detection frame to this one's."""
+        """Reports per class, in the order of ``params.classes`` (each with this tracker's
+        table; every configured class steps every frame). ``ego``: the 4×4 transform from the
+        previous frame's detection frame to this one's. Detections of other classes are
+        ignored."""
+        t = self.table
+        self.frame += 1
+        if len(t):
+            self.model.predict_in_place(t["x"], t["P"])
+            t["since_update"] += 1
+            if ego is not None:
+                t["x"][:, :3] = t["x"][:, :3] @ ego[:3, :3].T + ego[:3, 3]
+        index = self._index
+        det_cls = np.array([index.get(lab, -1) for lab in dets.labels], np.int64)
+        d_all, r_all, born = self._associate(dets, det_cls, from_state(t["x"]), t["cls"])
+        if r_all.size:
+            t["x"][r_all], t["P"][r_all] = self.model.update(t["x"][r_all], t["P"][r_all],
+                                                             to_state(dets.boxes[d_all]))
+            t["since_update"][r_all] = 0
+            t["hits"][r_all] += 1
+            t["scores"][r_all] = dets.scores[d_all]
+            t.set_labels(r_all, dets, d_all)
+        if born.size:
+            x0, P0 = self.model.initiate(to_state(dets.boxes[born]))
+            t.add(labels=[dets.labels[i] for i in born.tolist()], scores=dets.scores[born],
+                  frame=self.frame, state=TENTATIVE, hits=1,
+                  extra={"x": x0, "P": P0, "cls": det_cls[born]})
+        boxes = from_state(t["x"])
+        t.push_trail(boxes[:, :3])
+        cls = t["cls"]
+        min_hits = self._min_hits[cls]
+        hits = t["hits"]
+        t["state"] = np.where(hits >= min_hits, CONFIRMED, TENTATIVE)
+        alive = t["since_update"] < self._max_age[cls]
+        reported = alive & ((hits >= min_hits) | (self.frame <= min_hits))
+        if not alive.all():
+            t.keep(alive)
+            boxes = boxes[alive]
+            reported = reported[alive]
+            cls = t["cls"]
+        state = t["state"]
         out = []
-        labels = np.asarray(dets.labels, dtype=object)
-        for name, tracker in self.trackers.items():
-            idx = np.flatnonzero(labels == name) if len(dets) else np.zeros(0, np.int64)
-            out.append((tracker.table, tracker.step(dets.select(idx.astype(np.int64)), ego)))
+        for c in range(len(self.names)):
+            rows = np.flatnonzero(reported & (cls == c)).astype(np.int64)
+            out.append((t, Report(rows=rows, boxes=boxes[rows], states=state[rows])))
         return out
+
+    def _associate(self, dets: Detections, det_cls: I64, pred: F64, trk_cls: I64
+                   ) -> tuple[I64, I64, I64]:
+        """Each class's matching: ``(detections, rows)`` matched, and the detections that
+        start tracks (the classes' order, then the detections'). The GIoU of every class that
+        uses it is computed in one go (pairs ``(detection, track)`` of a class, row-major)."""
+        blocks = []
+        for c, s in enumerate(self.settings):
+            d = np.flatnonzero(det_cls == c)
+            r = np.flatnonzero(trk_cls == c)
+            blocks.append((s, d, r))
+        giou_d = [np.repeat(d, r.size) for s, d, r in blocks if s.metric == "giou_3d"]
+        giou_r = [np.tile(r, d.size) for s, d, r in blocks if s.metric == "giou_3d"]
+        giou = np.zeros(0)
+        if giou_d:
+            gd, gr = np.concatenate(giou_d), np.concatenate(giou_r)
+            giou = giou_pairs(dets.boxes[gd], pred[gr]) if gd.size else np.zeros(0)
+        start = 0
+        d_out, r_out, born = [], [], []
+        for s, d, r in blocks:
+            if d.size == 0 or r.size == 0:
+                born.append(d)
+                continue
+            if s.metric == "giou_3d":
+                aff = giou[start : start + d.size * r.size].reshape(d.size, r.size)
+                start += d.size * r.size
+                thr = s.threshold
+            else:
+                aff = -centre_distance(dets.boxes[d], pred[r])
+                thr = -s.threshold
+            aff = aff.astype(np.float32).astype(np.float64)  # AB3DMOT's affinity is float32
+            if s.algorithm == "hungarian":
+                m = match_hungarian(aff, thr, shortcut=False)
+            else:
+                m = match_greedy(-aff, -thr)
+            d_out.append(d[m.pairs[:, 0]])
+            r_out.append(r[m.pairs[:, 1]])
+            born.append(d[m.rows])
+        return _cat(d_out), _cat(r_out), _cat(born)
+
+
+def _cat(parts: list[I64]) -> I64:
+    return np.concatenate(parts).astype(np.int64, copy=False) if parts else \
+        np.zeros(0, np.int64)

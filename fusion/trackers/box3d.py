@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["bev_corners", "centre_distance", "giou_3d", "iou_3d"]
+__all__ = ["bev_corners", "centre_distance", "giou_3d", "giou_pairs", "iou_3d"]
 
 F64 = npt.NDArray[np.float64]
 EPS = 1e-9
@@ -26,9 +26,8 @@ def bev_corners(boxes: F64) -> F64:
     return np.stack([x, y], axis=2)
 
 
-def _cross(o: F64, a: F64, b: F64) -> F64:
-    return np.asarray((a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1])
-                      - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0]), dtype=np.float64)
+_NEXT = np.array([1, 2, 3, 0])
+"""Each corner's successor (counter-clockwise)."""
 
 
 def _clip_area(subject: F64, clip: F64) -> F64:
@@ -36,21 +35,26 @@ def _clip_area(subject: F64, clip: F64) -> F64:
     (``(P, 4, 2)`` each): the convex hull of the corners of each inside the other and of the
     edges' crossings — the polygon AB3DMOT's ``polygon_clip`` builds, whose hull area it takes."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        pts_a, in_a = _inside(subject, clip)
-        pts_b, in_b = _inside(clip, subject)
+        in_a = _inside(subject, clip)
+        in_b = _inside(clip, subject)
         p1 = subject[:, :, np.newaxis, :]
-        r = np.roll(subject, -1, axis=1)[:, :, np.newaxis, :] - p1
+        r = subject[:, _NEXT, np.newaxis, :] - p1
         q = clip[:, np.newaxis, :, :]
-        sv = np.roll(clip, -1, axis=1)[:, np.newaxis, :, :] - q
-        denom = r[..., 0] * sv[..., 1] - r[..., 1] * sv[..., 0]
+        sv = clip[:, np.newaxis, _NEXT, :] - q
+        rx, ry, svx, svy = r[..., 0], r[..., 1], sv[..., 0], sv[..., 1]
+        denom = rx * svy - ry * svx
         qp = q - p1
-        t = (qp[..., 0] * sv[..., 1] - qp[..., 1] * sv[..., 0]) / denom
-        u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / denom
+        qx, qy = qp[..., 0], qp[..., 1]
+        t = (qx * svy - qy * svx) / denom
+        u = (qx * ry - qy * rx) / denom
         hit = (np.abs(denom) > EPS) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
         cross_pts = (p1 + t[..., np.newaxis] * r).reshape(-1, 16, 2)
-    points = np.concatenate([pts_a, pts_b, np.nan_to_num(cross_pts)], axis=1)
+    points = np.concatenate([subject, clip, np.nan_to_num(cross_pts)], axis=1)
     valid = np.concatenate([in_a, in_b, hit.reshape(-1, 16)], axis=1)
     return _convex_area(points, valid)
+
+
+_ROLL_24 = np.r_[np.arange(1, 24), 0]
 
 
 def _convex_area(points: F64, valid: npt.NDArray[np.bool_]) -> F64:
@@ -65,69 +69,93 @@ def _convex_area(points: F64, valid: npt.NDArray[np.bool_]) -> F64:
     pts = np.take_along_axis(points, order[:, :, np.newaxis], axis=1)
     ok = np.take_along_axis(valid, order, axis=1)
     pts = np.where(ok[:, :, np.newaxis], pts, pts[:, :1, :])
-    nxt = np.roll(pts, -1, axis=1)
+    nxt = pts[:, _roll(pts.shape[1]), :]
     area = 0.5 * np.abs(np.sum(pts[..., 0] * nxt[..., 1] - pts[..., 1] * nxt[..., 0], axis=1))
     return np.asarray(np.where(count >= 3, area, 0.0), dtype=np.float64)
 
 
-def _inside(points: F64, poly: F64) -> tuple[F64, npt.NDArray[np.bool_]]:
+def _roll(n: int) -> npt.NDArray[np.int64]:
+    return _ROLL_24 if n == 24 else np.asarray(np.r_[np.arange(1, n), 0], np.int64)
+
+
+def _inside(points: F64, poly: F64) -> npt.NDArray[np.bool_]:
     """Which corners of ``points`` lie in (or on) the convex counter-clockwise ``poly``."""
     a = poly[:, np.newaxis, :, :]
-    b = np.roll(poly, -1, axis=1)[:, np.newaxis, :, :]
-    pt = points[:, :, np.newaxis, :]
-    cr = (b[..., 0] - a[..., 0]) * (pt[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (
-        pt[..., 0] - a[..., 0])
-    return points, np.all(cr >= -1e-9, axis=2)
+    e = poly[:, np.newaxis, _NEXT, :] - a
+    pt = points[:, :, np.newaxis, :] - a
+    cr = e[..., 0] * pt[..., 1] - e[..., 1] * pt[..., 0]
+    return np.asarray(np.all(cr >= -1e-9, axis=2))
 
 
-def _hull_area(points: F64, valid: npt.NDArray[np.bool_] | None = None) -> F64:
-    """Area of the convex hull of each set of points (``(P, K, 2)``, ``valid`` ``(P, K)``): the
-    sum over hull edges ``i → j`` (every other point on their left, none strictly between) of
-    ``cross(p_i, p_j) / 2``."""
-    n = points.shape[1]
-    use = np.ones(points.shape[:2], bool) if valid is None else valid
-    diff = points[:, :, np.newaxis, :] - points[:, np.newaxis, :, :]
-    dist2 = np.sum(diff**2, axis=-1)
-    lower = np.tril(np.ones((n, n), bool), -1)
-    # a copy of an earlier valid point, or not a point at all
-    dup = np.any((dist2 < EPS) & lower[np.newaxis] & use[:, np.newaxis, :], axis=2) | ~use
-    pi = points[:, :, np.newaxis, np.newaxis, :]
-    pj = points[:, np.newaxis, :, np.newaxis, :]
-    pk = points[:, np.newaxis, np.newaxis, :, :]
-    cr = _cross(pi, pj, pk)  # (P, i, j, k)
-    e = pj - pi
-    dot = np.sum((pk - pi) * e, axis=-1)
-    len2 = np.sum(e * e, axis=-1)
+def _hull_candidates() -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """The edges ``i → j`` that can bound the hull of two boxes' corners (``0..3`` the first
+    box's, ``4..7`` the second's, each counter-clockwise): each box's own edges and every
+    edge from a corner of one to a corner of the other. A diagonal or a clockwise edge of one
+    box has a corner of that box on its right by the box's area (``l · w``), far beyond the
+    test's tolerance, so it never passes."""
+    own = [(k, (k + 1) % 4) for k in range(4)]
+    edges = own + [(i + 4, j + 4) for i, j in own]
+    edges += [(i, j) for i in range(4) for j in range(4, 8)]
+    edges += [(j, i) for i in range(4) for j in range(4, 8)]
+    i, j = np.array(edges).T
+    return i.astype(np.int64), j.astype(np.int64)
+
+
+_CI, _CJ = _hull_candidates()
+_FIRST_EDGE = np.array([int(np.argmax(np.equal(_CI, i))) for i in range(8)])
+_LOWER = np.tril(np.ones((8, 8), bool), -1)
+
+
+def _hull_area(points: F64) -> F64:
+    """Area of the convex hull of two boxes' corners (``(P, 8, 2)``, see
+    :func:`_hull_candidates`): the sum over hull edges ``i → j`` (every other point on their
+    left, none strictly between) of ``cross(p_i, p_j) / 2``; a point equal to an earlier one
+    counts once. The sum runs over an ``8 × 8`` table of the edges, in its order."""
+    n = points.shape[0]
+    ci, cj = _CI, _CJ
+    e = points[:, cj] - points[:, ci]  # (P, E, 2): p_j - p_i
+    d = points[:, np.newaxis, :, :] - points[:, ci, np.newaxis, :]  # (P, E, 8, 2): p_k - p_i
+    ex, ey, dx, dy = e[..., 0], e[..., 1], d[..., 0], d[..., 1]
+    fx, fy = dx[:, _FIRST_EDGE], dy[:, _FIRST_EDGE]  # (P, 8, 8): p_k - p_i for every i
+    dup = np.any((fx * fx + fy * fy < EPS) & _LOWER, axis=2)
+    len2 = ex * ex + ey * ey
     scale = EPS * np.maximum(1.0, len2)
-    other = ~dup[:, np.newaxis, np.newaxis, :]
-    left = np.all(~other | (cr >= -scale), axis=3)
-    between = np.any(other & (np.abs(cr) <= scale) & (dot > scale) & (dot < len2 - scale), axis=3)
-    ok = left & ~between & ~dup[:, :, np.newaxis] & ~dup[:, np.newaxis, :]
-    ok &= ~np.eye(n, dtype=bool)[np.newaxis]
-    crosses = (points[:, :, np.newaxis, 0] * points[:, np.newaxis, :, 1]
-               - points[:, :, np.newaxis, 1] * points[:, np.newaxis, :, 0])
-    return np.asarray(np.abs(0.5 * np.sum(np.where(ok, crosses, 0.0), axis=(1, 2))),
-                      dtype=np.float64)
+    cr = ex[..., np.newaxis] * dy - ey[..., np.newaxis] * dx
+    left = np.all((cr >= -scale[..., np.newaxis]) | dup[:, np.newaxis, :], axis=2)
+    ok = left & ~dup[:, ci] & ~dup[:, cj]
+    p, c = np.nonzero(ok)
+    s = scale[p, c][:, np.newaxis]
+    near = (np.abs(cr[p, c]) <= s) & ~dup[p]
+    near[np.arange(p.size), ci[c]] = False  # the edge's own ends are never between
+    near[np.arange(p.size), cj[c]] = False
+    if near.any():
+        dot = dx[p, c] * ex[p, c][:, np.newaxis] + dy[p, c] * ey[p, c][:, np.newaxis]
+        between = np.any(near & (dot > s) & (dot < len2[p, c][:, np.newaxis] - s), axis=1)
+        ok[p[between], c[between]] = False
+    x, y = points[:, ci, 0], points[:, ci, 1]
+    xj, yj = points[:, cj, 0], points[:, cj, 1]
+    table = np.zeros((n, 8, 8))
+    table[:, ci, cj] = np.where(ok, x * yj - y * xj, 0.0)
+    return np.asarray(np.abs(0.5 * np.sum(table, axis=(1, 2))), dtype=np.float64)
 
 
 def _pairs(a: F64, b: F64) -> tuple[F64, F64, F64, F64, F64]:
-    """Intersection and union parts of every pair: ``I_2D, C_2D (corners), overlap height,
-    union height, volumes``, each ``(N*M,)``."""
-    n, m = a.shape[0], b.shape[0]
-    ca = np.repeat(bev_corners(a), m, axis=0)
-    cb = np.tile(bev_corners(b), (n, 1, 1))
+    """Intersection and union parts of the pairs ``(a[i], b[i])``: ``I_2D, C_2D (corners),
+    overlap height, union height, volumes``, each ``(P,)``."""
+    ca, cb = bev_corners(a), bev_corners(b)
     inter = _clip_area(ca, cb)
-    za = np.repeat(a[:, 2], m)
-    ha = np.repeat(a[:, 5], m)
-    zb = np.tile(b[:, 2], n)
-    hb = np.tile(b[:, 5], n)
-    top = np.minimum(za + ha / 2, zb + hb / 2)
-    bottom = np.maximum(za - ha / 2, zb - hb / 2)
-    overlap = np.maximum(0.0, top - bottom)
-    span = np.maximum(0.0, np.maximum(za + ha / 2, zb + hb / 2)
-                      - np.minimum(za - ha / 2, zb - hb / 2))
-    vol = np.repeat(np.prod(a[:, 3:6], axis=1), m) + np.tile(np.prod(b[:, 3:6], axis=1), n)
+    za, ha, zb, hb = a[:, 2], a[:, 5], b[:, 2], b[:, 5]
+    top_a, top_b, bot_a, bot_b = za + ha / 2, zb + hb / 2, za - ha / 2, zb - hb / 2
+    overlap = np.maximum(0.0, np.minimum(top_a, top_b) - np.maximum(bot_a, bot_b))
+    span = np.maximum(0.0, np.maximum(top_a, top_b) - np.minimum(bot_a, bot_b))
+    vol = np.prod(a[:, 3:6], axis=1) + np.prod(b[:, 3:6], axis=1)
     return inter, np.concatenate([ca, cb], axis=1), overlap, span, vol
+
+
+def _all_pairs(a: F64, b: F64) -> tuple[F64, F64]:
+    """Every pair of a row of ``a`` and a row of ``b``, row-major (``a`` the rows)."""
+    n, m = a.shape[0], b.shape[0]
+    return np.repeat(a, m, axis=0), np.tile(b, (n, 1))
 
 
 def iou_3d(a: F64, b: F64) -> F64:
@@ -135,7 +163,7 @@ def iou_3d(a: F64, b: F64) -> F64:
     n, m = a.shape[0], b.shape[0]
     if n == 0 or m == 0:
         return np.zeros((n, m))
-    inter, _, overlap, _, vol = _pairs(a, b)
+    inter, _, overlap, _, vol = _pairs(*_all_pairs(a, b))
     i3 = inter * overlap
     return np.asarray((i3 / (vol - i3)).reshape(n, m), dtype=np.float64)
 
@@ -145,11 +173,19 @@ def giou_3d(a: F64, b: F64) -> F64:
     n, m = a.shape[0], b.shape[0]
     if n == 0 or m == 0:
         return np.zeros((n, m))
+    return giou_pairs(*_all_pairs(a, b)).reshape(n, m)
+
+
+def giou_pairs(a: F64, b: F64) -> F64:
+    """``(P,)`` 3D GIoU of the pairs ``(a[i], b[i])`` (the entries of :func:`giou_3d`, the
+    same numbers whichever pairs are computed together)."""
+    if a.shape[0] == 0:
+        return np.zeros(0)
     inter, corners, overlap, span, vol = _pairs(a, b)
     i3 = inter * overlap
     u3 = vol - i3
     c3 = _hull_area(corners) * span
-    return np.asarray((i3 / u3 - (c3 - u3) / c3).reshape(n, m), dtype=np.float64)
+    return np.asarray(i3 / u3 - (c3 - u3) / c3, dtype=np.float64)
 
 
 def centre_distance(a: F64, b: F64) -> F64:

@@ -422,8 +422,7 @@ class Ab3dmotModule(_TrackerModule):
                                         f"{lab!r}, which the per-class settings do not know "
                                         f"({', '.join(known)})")
         parts = self.tracker.step(dets, self._ego(frame))
-        n = next(iter(self.tracker.trackers.values())).frame if self.tracker.trackers else 0
-        return {"tracks": self._product(frame, parts, n)}
+        return {"tracks": self._product(frame, parts, self.tracker.frame)}
 
 
 def _matrix(t: tuple[float, float, float], q: tuple[float, float, float, float]) -> F64:

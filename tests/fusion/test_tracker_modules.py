@@ -289,7 +289,7 @@ def test_ab3dmot_ego_motion_compensation_through_tf() -> None:
                                 rotation_xyzw=(0.0, 0.0, 0.0, 1.0)),))
             m.step(ModuleFrame(index=k, stamp_ns=k * STEP_NS, tf=tf,
                                inputs={"detections": _b3([[20.0 - k, 0, 0]], ("Car",))}))
-        return float(m.tracker.trackers["Car"].table["x"][0, 7])
+        return float(m.tracker.table["x"][m.tracker.rows_of("Car")[0], 7])
     assert abs(run("odom")) < 0.05
     assert run("") < -0.5
 

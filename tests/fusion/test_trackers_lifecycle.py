@@ -248,14 +248,14 @@ def test_ab3dmot_per_class_life_cycle() -> None:
         out = t.step(Detections(boxes=np.asarray(boxes).reshape(-1, 7), scores=np.ones(len(boxes)),
                                 labels=labels))
         return {name: sorted(tab["ids"][rep.rows].tolist())
-                for name, (tab, rep) in zip(t.trackers, out, strict=True)}
+                for name, (tab, rep) in zip(t.names, out, strict=True)}
     for _k in range(4):
         step([], ())  # past the first min_hits frames
     seen = [step([_car(10 + 0.5 * k)], ("Car",))["Car"] for k in range(4)]
     assert seen == [[], [], [1], [1]]  # hits 1 at birth, reported at 3
     assert step([], ())["Car"] == [1]  # coasting: time_since_update 1 < max_age 2
     assert step([], ())["Car"] == []
-    assert len(t.trackers["Car"].table) == 0  # 2 >= max_age: removed
+    assert t.rows_of("Car").size == 0  # 2 >= max_age: removed
     ped = [0.0, 5.0, 0.0, 0.8, 0.6, 1.7, 0.0]
     assert step([ped], ("Pedestrian",))["Pedestrian"] == [2]  # min_hits 1
 
@@ -266,7 +266,7 @@ def test_ab3dmot_cyclist_centre_distance_threshold() -> None:
         for x in (0.0, second_x):  # the first prediction stays at 0 (no velocity yet)
             cyc = [x, 0.0, 0.0, 1.8, 0.6, 1.7, 0.0]
             t.step(Detections(boxes=np.asarray([cyc]), scores=np.ones(1), labels=("Cyclist",)))
-        return sorted(t.trackers["Cyclist"].table["ids"].tolist())
+        return sorted(t.table["ids"][t.rows_of("Cyclist")].tolist())
     assert ids_after(1.9) == [1]  # within 2 m: the same track
     assert ids_after(2.1) == [1, 2]  # beyond 2 m: a new one (the old one coasts)
 
@@ -278,7 +278,7 @@ def test_ab3dmot_heading_correction_ignores_a_flipped_detection() -> None:
     flipped = _car(14)
     flipped[6] = np.pi  # the same box, heading turned by 180 degrees
     t.step(Detections(boxes=np.asarray([flipped]), scores=np.ones(1), labels=("Car",)))
-    theta = float(t.trackers["Car"].table["x"][0, 3])
+    theta = float(t.table["x"][t.rows_of("Car")[0], 3])
     assert abs(theta) < 1e-9 or abs(abs(theta) - np.pi) < 1e-9  # no half-way 90 degree blend
 
 
