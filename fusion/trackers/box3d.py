@@ -49,8 +49,11 @@ def _clip_area(subject: F64, clip: F64) -> F64:
         u = (qx * ry - qy * rx) / denom
         hit = (np.abs(denom) > EPS) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
         cross_pts = (p1 + t[..., np.newaxis] * r).reshape(-1, 16, 2)
-    points = np.concatenate([subject, clip, np.nan_to_num(cross_pts)], axis=1)
-    valid = np.concatenate([in_a, in_b, hit.reshape(-1, 16)], axis=1)
+    hit = hit.reshape(-1, 16)
+    # the crossings that are not points (parallel edges: NaN, inf) weigh 0 in the centroid
+    points = np.concatenate([subject, clip, np.where(hit[..., np.newaxis], cross_pts, 0.0)],
+                            axis=1)
+    valid = np.concatenate([in_a, in_b, hit], axis=1)
     return _convex_area(points, valid)
 
 
@@ -142,7 +145,8 @@ def _hull_area(points: F64) -> F64:
 def _pairs(a: F64, b: F64) -> tuple[F64, F64, F64, F64, F64]:
     """Intersection and union parts of the pairs ``(a[i], b[i])``: ``I_2D, C_2D (corners),
     overlap height, union height, volumes``, each ``(P,)``."""
-    ca, cb = bev_corners(a), bev_corners(b)
+    corners = bev_corners(np.concatenate([a, b]))
+    ca, cb = corners[: a.shape[0]], corners[a.shape[0] :]
     inter = _clip_area(ca, cb)
     za, ha, zb, hb = a[:, 2], a[:, 5], b[:, 2], b[:, 5]
     top_a, top_b, bot_a, bot_b = za + ha / 2, zb + hb / 2, za - ha / 2, zb - hb / 2
