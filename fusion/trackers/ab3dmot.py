@@ -117,7 +117,7 @@ class Ab3dmotTracker:
 
     def rows_of(self, name: str) -> I64:
         """The table rows of the tracks of class ``name``."""
-        return np.flatnonzero(self.table["cls"] == self._index[name]).astype(np.int64)
+        return np.nonzero(self.table["cls"] == self._index[name])[0].astype(np.int64)
 
     def step(self, dets: Detections, ego: F64 | None = None) -> list[tuple[TrackTable, Report]]:
         """Reports per class, in the order of ``params.classes`` (each with this tracker's
@@ -162,7 +162,7 @@ class Ab3dmotTracker:
         state = t["state"]
         out = []
         for c in range(len(self.names)):
-            rows = np.flatnonzero(reported & (cls == c)).astype(np.int64)
+            rows = np.nonzero(reported & (cls == c))[0].astype(np.int64)
             out.append((t, Report(rows=rows, boxes=boxes[rows], states=state[rows])))
         return out
 
@@ -173,8 +173,8 @@ class Ab3dmotTracker:
         uses it is computed in one go (pairs ``(detection, track)`` of a class, row-major)."""
         blocks = []
         for c, s in enumerate(self.settings):
-            d = np.flatnonzero(det_cls == c)
-            r = np.flatnonzero(trk_cls == c)
+            d = np.nonzero(det_cls == c)[0]
+            r = np.nonzero(trk_cls == c)[0]
             blocks.append((s, d, r))
         giou_d = [np.repeat(d, r.size) for s, d, r in blocks if s.metric == "giou_3d"]
         giou_r = [np.tile(r, d.size) for s, d, r in blocks if s.metric == "giou_3d"]

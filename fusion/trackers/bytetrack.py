@@ -86,7 +86,7 @@ class ByteTracker:
         self._order += n
 
     def _sorted(self, mask: npt.NDArray[np.bool_]) -> I64:
-        rows = np.flatnonzero(mask)
+        rows = np.nonzero(mask)[0]
         return rows[np.argsort(self.table["order"][rows], kind="stable")].astype(np.int64)
 
     def _update(self, rows: I64, dets: Detections, cols: I64) -> None:
@@ -109,22 +109,26 @@ class ByteTracker:
         self.frame += 1
         t = self.table
         scores, det_boxes = dets.scores, dets.boxes
-        high = np.flatnonzero(scores > p.track_thresh)
-        low = np.flatnonzero((scores > p.low_thresh) & (scores < p.track_thresh))
+        high = np.nonzero(scores > p.track_thresh)[0]
+        low = np.nonzero((scores > p.low_thresh) & (scores < p.track_thresh))[0]
         t["since_update"] += 1
         state = t["state"]
         perm = np.argsort(t["order"], kind="stable")  # list order (tracked, then lost)
         in_order = state[perm]
         unconfirmed = perm[in_order == TENTATIVE]
         pool = np.concatenate([perm[in_order == CONFIRMED], perm[in_order == LOST]])
-        if pool.size:
-            x, P = t["x"][pool], t["P"][pool]
-            x[state[pool] == LOST, 7] = 0.0
+        if pool.size:  # in place, the unconfirmed rows put back (each row is its own filter)
+            x, P = t["x"], t["P"]
+            x[state == LOST, 7] = 0.0
+            if unconfirmed.size:
+                x_keep, P_keep = x[unconfirmed], P[unconfirmed]
             self.model.predict_in_place(x, P)
-            t["x"][pool], t["P"][pool] = x, P
+            if unconfirmed.size:
+                x[unconfirmed], P[unconfirmed] = x_keep, P_keep
         boxes = self.model.to_xyxy(t["x"])
+        iou = iou_matrix(boxes, det_boxes)  # every round's IoU (of the same boxes) from one
         # round 1: high-score detections against tracked and lost tracks, score-fused IoU
-        cost = 1.0 - iou_matrix(boxes[pool], det_boxes[high]) * scores[high]
+        cost = 1.0 - iou[pool[:, np.newaxis], high] * scores[high]
         m1 = match_limit(cost, p.match_thresh)
         rows, cols = [pool[m1.pairs[:, 0]]], [high[m1.pairs[:, 1]]]
         refound = rows[0][state[rows[0]] == LOST]
@@ -133,7 +137,7 @@ class ByteTracker:
         rest = rest[state[rest] == CONFIRMED]
         newly_lost = rest
         if low.size and rest.size:
-            m2 = match_limit(1.0 - iou_matrix(boxes[rest], det_boxes[low]), 0.5)
+            m2 = match_limit(1.0 - iou[rest[:, np.newaxis], low], 0.5)
             rows.append(rest[m2.pairs[:, 0]])
             cols.append(low[m2.pairs[:, 1]])
             newly_lost = rest[m2.rows]
@@ -142,7 +146,7 @@ class ByteTracker:
         removed = np.zeros(len(t), bool)
         confirmed_now = unconfirmed[:0]
         if unconfirmed.size:
-            cost3 = 1.0 - iou_matrix(boxes[unconfirmed], det_boxes[left]) * scores[left]
+            cost3 = 1.0 - iou[unconfirmed[:, np.newaxis], left] * scores[left]
             m3 = match_limit(cost3, 0.7)
             confirmed_now = unconfirmed[m3.pairs[:, 0]]
             rows.append(confirmed_now)
@@ -183,7 +187,7 @@ class ByteTracker:
         t = self.table
         lost = t["state"] == LOST
         out = np.zeros(len(t), bool)
-        tracked, lost_rows = np.flatnonzero(alive & ~lost), np.flatnonzero(alive & lost)
+        tracked, lost_rows = np.nonzero(alive & ~lost)[0], np.nonzero(alive & lost)[0]
         if tracked.size == 0 or lost_rows.size == 0:
             return out
         a, b = np.nonzero(1.0 - iou_matrix(boxes[tracked], boxes[lost_rows]) < 0.15)

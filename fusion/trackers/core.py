@@ -109,9 +109,9 @@ def _empty_pairs() -> I64:
 
 
 def _rest(n: int, used: I64) -> I64:
-    keep = np.ones(n, dtype=bool)
-    keep[used] = False
-    return np.flatnonzero(keep)
+    taken = np.zeros(n, dtype=bool)
+    taken[used] = True
+    return (~taken).nonzero()[0]
 
 
 def _result(pairs: I64, shape: tuple[int, int]) -> Matches:
@@ -133,10 +133,10 @@ def _lsa(cost: F64) -> I64:
 def _lsa_sub(score: F64, rows: npt.NDArray[np.bool_], cols: npt.NDArray[np.bool_]) -> I64:
     """Maximum-``score`` assignment restricted to the given rows and columns (entries outside
     them are all zero, so they change no optimum), as ``(row, col)`` of the full matrix."""
-    r, c = np.flatnonzero(rows), np.flatnonzero(cols)
+    r, c = np.nonzero(rows)[0], np.nonzero(cols)[0]
     if r.size == 0 or c.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    sub = _lsa(-score[np.ix_(r, c)])
+    sub = _lsa(-score[r[:, np.newaxis], c])
     return _pairs(r[sub[:, 0]], c[sub[:, 1]])
 
 
@@ -364,7 +364,7 @@ class TrackTable:
         if mask.all():
             return
         first = int(np.argmin(mask))
-        src = first + np.flatnonzero(mask[first:])
+        src = first + np.nonzero(mask[first:])[0]
         end = first + src.size
         for value in self._store.values():
             value[first:end] = value[src]

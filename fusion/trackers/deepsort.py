@@ -191,7 +191,7 @@ class DeepSortTracker:
         z = xyxy_to_xyah(dets.boxes)
         use_emb = p.use_appearance and dets.embeddings is not None
         emb = _unit(dets.embeddings) if use_emb and dets.embeddings is not None else None
-        confirmed = np.flatnonzero(t["state"] == CONFIRMED)
+        confirmed = np.nonzero(t["state"] == CONFIRMED)[0]
         unmatched = np.arange(len(dets), dtype=np.int64)
         pairs: list[tuple[I64, I64]] = []
         ages = t["since_update"][confirmed]
@@ -211,16 +211,16 @@ class DeepSortTracker:
         for age in np.unique(ages[ages <= p.max_age]).tolist():
             if unmatched.size == 0:
                 break
-            sel = np.flatnonzero(ages == age)
+            sel = np.nonzero(ages == age)[0]
             rows = confirmed[sel]
-            m = match_min_cost(full[np.ix_(sel, unmatched)], limit)
+            m = match_min_cost(full[sel[:, np.newaxis], unmatched], limit)
             pairs.append((rows[m.pairs[:, 0]], unmatched[m.pairs[:, 1]]))
             unmatched = unmatched[m.cols]
         matched = np.zeros(len(t), bool)
         for r, _ in pairs:
             matched[r] = True
         rest_a = confirmed[~matched[confirmed]]
-        candidates = np.concatenate([np.flatnonzero(t["state"] == TENTATIVE),
+        candidates = np.concatenate([np.nonzero(t["state"] == TENTATIVE)[0],
                                      rest_a[t["since_update"][rest_a] == 1]]).astype(np.int64)
         cost = self._iou_cost(candidates, boxes, dets.boxes[unmatched], motion=p.motion_iou)
         m = match_min_cost(cost, p.max_iou_distance)
@@ -239,7 +239,7 @@ class DeepSortTracker:
         boxes = self._boxes()
         self._last_boxes = boxes
         t.push_trail(_centres(boxes))
-        out = np.flatnonzero((t["state"] == CONFIRMED) & (t["since_update"] <= 1))
+        out = np.nonzero((t["state"] == CONFIRMED) & (t["since_update"] <= 1))[0]
         return Report(rows=out.astype(np.int64), boxes=boxes[out], states=t["state"][out].copy())
 
     def _update(self, rows: I64, dets: Detections, cols: I64, z: F64, emb: F32 | None) -> None:

@@ -121,7 +121,7 @@ class _SortFamily:
             reported &= t["streak"] >= min_hits
         state = t["state"]
         state[:] = np.where(t["hits"] >= min_hits, CONFIRMED, TENTATIVE)
-        rows = np.flatnonzero(reported)
+        rows = np.nonzero(reported)[0]
         return Report(rows=rows, boxes=boxes[rows], states=state[rows])
 
 
@@ -274,8 +274,8 @@ class OcSortTracker(_SortFamily):
     def step(self, dets: Detections) -> Report:
         p = self.params
         self.frame += 1
-        high = dets.select(np.flatnonzero(dets.scores > p.det_thresh))
-        low = dets.select(np.flatnonzero((dets.scores > 0.1) & (dets.scores < p.det_thresh)))
+        high = dets.select(np.nonzero(dets.scores > p.det_thresh)[0])
+        low = dets.select(np.nonzero((dets.scores > 0.1) & (dets.scores < p.det_thresh))[0])
         pred = self._predict()
         t = self.table
         prev = self._previous_obs(self.frame - t["born"])
