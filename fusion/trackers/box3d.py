@@ -147,13 +147,23 @@ def _pairs(a: F64, b: F64) -> tuple[F64, F64, F64, F64, F64]:
     overlap height, union height, volumes``, each ``(P,)``."""
     corners = bev_corners(np.concatenate([a, b]))
     ca, cb = corners[: a.shape[0]], corners[a.shape[0] :]
-    inter = _clip_area(ca, cb)
+    inter = np.zeros(a.shape[0])
+    near = _near(a, b)
+    if near.any():  # apart, nothing of one box is in the other: the clip's area is 0 exactly
+        inter[near] = _clip_area(ca[near], cb[near])
     za, ha, zb, hb = a[:, 2], a[:, 5], b[:, 2], b[:, 5]
     top_a, top_b, bot_a, bot_b = za + ha / 2, zb + hb / 2, za - ha / 2, zb - hb / 2
     overlap = np.maximum(0.0, np.minimum(top_a, top_b) - np.maximum(bot_a, bot_b))
     span = np.maximum(0.0, np.maximum(top_a, top_b) - np.minimum(bot_a, bot_b))
     vol = np.prod(a[:, 3:6], axis=1) + np.prod(b[:, 3:6], axis=1)
     return inter, np.concatenate([ca, cb], axis=1), overlap, span, vol
+
+
+def _near(a: F64, b: F64) -> npt.NDArray[np.bool_]:
+    """Pairs whose bird's-eye circumcircles meet (with a margin far above rounding)."""
+    reach = np.hypot(a[:, 3], a[:, 4]) + np.hypot(b[:, 3], b[:, 4])  # twice the radii
+    gap = np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
+    return np.asarray(gap <= reach * (0.5 + 1e-6) + 1e-6)
 
 
 def _all_pairs(a: F64, b: F64) -> tuple[F64, F64]:
