@@ -14,7 +14,13 @@ Rows (best of ``--repeats``; the machines are shared and noisy):
   the traced Python heap after each tenth, which stays flat when dead tracks are dropped.
 
     .venv/bin/python benchmarks/trackers.py [--frames 2000] [--repeats 3] \\
-        [--kitti ../shared/recordings/kitti] [--hour-frames 36000]
+        [--kitti ../shared/recordings/kitti] [--hour-frames 36000] [--before REV]
+
+Each speed row is timed in a fresh process of its own. ``--before REV`` also times the trackers
+of git revision ``REV`` (its ``fusion/`` and ``replay/``, from ``git archive``) on the same
+input: the two sides' processes alternate, ``--rounds`` times each, and each side keeps its
+best, so load from other work on a shared machine hits both alike; the table gives both and
+their ratio.
 """
 
 from __future__ import annotations
@@ -28,6 +34,9 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import gc  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -36,7 +45,10 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# a child timing another revision imports that revision's packages (``--root DIR``)
+_ROOT = Path(sys.argv[sys.argv.index("--root") + 1]) if "--root" in sys.argv else \
+    Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(_ROOT))
 from _common import table  # noqa: E402
 
 from fusion.trackers.ab3dmot import Ab3dmotTracker  # noqa: E402
@@ -91,40 +103,111 @@ def _boxmot_rows(frames: list[Detections]) -> list[np.ndarray]:
     return [np.c_[d.boxes, d.scores, np.zeros(len(d))].astype(np.float32) for d in frames]
 
 
-def bench_2d(n: int, repeats: int) -> list[tuple[str, ...]]:
-    frames = synthetic(n)
-    rows = []
-    img = np.zeros((1080, 1920, 3), np.uint8)
-    bm_frames = _boxmot_rows(frames)
-    ours: dict[str, tuple[Callable[[], Any], float]] = {
-        "SORT": (SortTracker, 3000.0),
-        "OC-SORT": (lambda: OcSortTracker(OcSortParams(det_thresh=0.6)), 0.0),
-        "ByteTrack": (lambda: ByteTracker(ByteTrackParams()), 3000.0),
-        "DeepSORT (128-D)": (DeepSortTracker, 1000.0),
-        "UKF-DeepSORT (128-D)": (lambda: DeepSortTracker(DeepSortParams(ukf=True,
-                                                                        motion_iou=True)), 0.0),
+GOALS = {"SORT": 3000.0, "ByteTrack": 3000.0, "DeepSORT (128-D)": 1000.0,
+         "AB3DMOT-style 3D, KITTI 0012": 2000.0}
+ROWS = ("SORT", "OC-SORT", "ByteTrack", "DeepSORT (128-D)", "UKF-DeepSORT (128-D)",
+        "AB3DMOT-style 3D, KITTI 0012", "boxmot ByteTrack", "boxmot OC-SORT")
+BOXMOT_OF = {"boxmot ByteTrack": "ByteTrack", "boxmot OC-SORT": "OC-SORT"}
+
+
+def time_row(name: str, args: argparse.Namespace) -> tuple[float, float] | str:
+    """Frames per second (wall, CPU) of one row in this process, or why it cannot run."""
+    # what the trackers import on first use, loaded before the clock starts (a long run's
+    # steady state)
+    import filterpy.kalman  # noqa: F401
+    import scipy.linalg
+    import scipy.optimize  # noqa: F401
+
+    if name.startswith("AB3DMOT"):
+        if not args.kitti.is_dir():
+            return f"no KITTI at {args.kitti}"
+        frames3 = kitti_3d(args.kitti) * args.kitti_repeats
+        return _rate(args.repeats, Ab3dmotTracker, lambda t, d: t.step(d), frames3)
+    frames = synthetic(args.frames)
+    if name.startswith("boxmot"):
+        try:
+            from boxmot.trackers.box.bytetrack.tracker import ByteTrack
+            from boxmot.trackers.box.ocsort.tracker import OcSort
+        except ImportError as err:
+            return f"boxmot not installed ({err})"
+        img = np.zeros((1080, 1920, 3), np.uint8)
+        make_ref: Callable[[], Any] = (lambda: ByteTrack(track_thresh=0.5, track_buffer=30)) \
+            if name == "boxmot ByteTrack" else (lambda: OcSort(det_thresh=0.6))
+        return _rate(args.repeats, make_ref, lambda t, d: t.update(d, img), _boxmot_rows(frames))
+    ours: dict[str, Callable[[], Any]] = {
+        "SORT": SortTracker,
+        "OC-SORT": lambda: OcSortTracker(OcSortParams(det_thresh=0.6)),
+        "ByteTrack": lambda: ByteTracker(ByteTrackParams()),
+        "DeepSORT (128-D)": DeepSortTracker,
+        "UKF-DeepSORT (128-D)": lambda: DeepSortTracker(DeepSortParams(ukf=True,
+                                                                       motion_iou=True)),
     }
-    rates = {}
-    for name, (make, goal) in ours.items():
-        use = frames if "UKF" not in name else frames[: max(50, n // 10)]
-        wall, cpu = _rate(repeats, make, lambda t, d: t.step(d), use)
-        rates[name] = cpu
-        rows.append((name, f"{wall:,.0f}", f"{cpu:,.0f}", f">= {goal:,.0f}" if goal else "-",
-                     ""))
-    try:
-        from boxmot.trackers.box.bytetrack.tracker import ByteTrack
-        from boxmot.trackers.box.ocsort.tracker import OcSort
-    except ImportError as err:
-        rows.append(("boxmot", "not installed", "-", "-", str(err)))
-        return rows
-    refs = {
-        "boxmot ByteTrack": (lambda: ByteTrack(track_thresh=0.5, track_buffer=30), "ByteTrack"),
-        "boxmot OC-SORT": (lambda: OcSort(det_thresh=0.6), "OC-SORT"),
-    }
-    for name, (make, mine) in refs.items():
-        wall, cpu = _rate(repeats, make, lambda t, d: t.update(d, img), bm_frames)
-        rows.append((name, f"{wall:,.0f}", f"{cpu:,.0f}", "-",
-                     f"{mine} here: x{rates[mine] / cpu:.1f} (CPU)"))
+    use = frames if "UKF" not in name else frames[: max(50, args.frames // 10)]
+    return _rate(args.repeats, ours[name], lambda t, d: t.step(d), use)
+
+
+def _child(name: str, root: Path, args: argparse.Namespace) -> tuple[float, float] | str:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--row", name, "--root", str(root),
+           "--frames", str(args.frames), "--repeats", str(args.repeats), "--kitti",
+           str(args.kitti), "--kitti-repeats", str(args.kitti_repeats)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("ROW ")]
+    if proc.returncode or not lines:
+        return f"failed: {proc.stderr.strip().splitlines()[-1:] or proc.returncode}"
+    got = json.loads(lines[-1][4:])
+    return got if isinstance(got, str) else (float(got[0]), float(got[1]))
+
+
+def _before_tree(rev: str, into: Path) -> Path:
+    """``fusion/`` and ``replay/`` of git revision ``rev`` under ``into``."""
+    repo = Path(__file__).resolve().parents[1]
+    archive = subprocess.run(["git", "-C", str(repo), "archive", rev, "fusion", "replay"],
+                             capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    return into
+
+
+def bench_speed(args: argparse.Namespace) -> list[tuple[str, ...]]:
+    """Each row's best CPU (and wall) frames per second over ``--rounds`` fresh processes per
+    side, the sides alternating; with ``--before``, both sides and the ratio."""
+    sides = {"now": _ROOT}
+    tmp = tempfile.TemporaryDirectory(prefix="trackers-before-")
+    if args.before:
+        sides = {"before": _before_tree(args.before, Path(tmp.name)), "now": _ROOT}
+    best: dict[tuple[str, str], tuple[float, float] | str] = {}
+    for k in range(args.rounds):
+        for name in ROWS:
+            if name.startswith("boxmot") and k and isinstance(best.get((name, "now")), str):
+                continue
+            order = list(sides) if k % 2 == 0 else list(sides)[::-1]
+            for side in order if not name.startswith("boxmot") else ["now"]:
+                got = _child(name, sides[side], args)
+                old = best.get((name, side))
+                if isinstance(got, str):
+                    best.setdefault((name, side), got)
+                elif old is None or isinstance(old, str) or got[1] > old[1]:
+                    best[(name, side)] = got
+    tmp.cleanup()
+    rows: list[tuple[str, ...]] = []
+    for name in ROWS:
+        now = best[(name, "now")]
+        if isinstance(now, str):
+            rows.append((name, *(["-"] * (3 if args.before else 1)), "-", "-", now))
+            continue
+        cells = [f"{now[1]:,.0f} ({now[0]:,.0f})"]
+        if args.before and not name.startswith("boxmot"):
+            was = best[(name, "before")]
+            cells = ([f"{was[1]:,.0f} ({was[0]:,.0f})", *cells, f"x{now[1] / was[1]:.2f}"]
+                     if not isinstance(was, str) else [was, *cells, "-"])
+        elif args.before:
+            cells = ["-", *cells, "-"]
+        goal = f">= {GOALS[name]:,.0f}" if name in GOALS else "-"
+        ref = BOXMOT_OF.get(name)
+        note = ""
+        mine = best.get((ref, "now")) if ref else None
+        if mine is not None and not isinstance(mine, str):
+            note = f"{ref} here: x{mine[1] / now[1]:.1f} (CPU)"
+        rows.append((name, *cells, goal, note))
     return rows
 
 
@@ -144,7 +227,7 @@ def kitti_3d(kitti: Path) -> list[Detections]:
 
 def memory_hour(frames: int) -> list[tuple[str, ...]]:
     """Traced heap of each tracker after every tenth of the drive (MiB)."""
-    rows = []
+    rows: list[tuple[str, ...]] = []
     for name, make in (("SORT", SortTracker), ("ByteTrack", ByteTracker),
                        ("DeepSORT (128-D)", DeepSortTracker)):
         chunk = synthetic(frames // 10, seed=1)
@@ -168,23 +251,27 @@ def memory_hour(frames: int) -> list[tuple[str, ...]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=2000)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs in each process")
+    ap.add_argument("--rounds", type=int, default=2, help="processes per row and side")
     ap.add_argument("--kitti", type=Path,
                     default=Path(__file__).resolve().parents[2] / "shared/recordings/kitti")
     ap.add_argument("--kitti-repeats", type=int, default=20)
     ap.add_argument("--hour-frames", type=int, default=36_000)
     ap.add_argument("--skip-memory", action="store_true")
+    ap.add_argument("--before", metavar="REV", default="",
+                    help="also time the trackers of this git revision, side by side")
+    ap.add_argument("--row", help=argparse.SUPPRESS)  # a child: time this row, print JSON
+    ap.add_argument("--root", type=Path, help=argparse.SUPPRESS)  # a child: import from here
     args = ap.parse_args()
-    print(table(bench_2d(args.frames, args.repeats),
-                ("tracker (30 detections/frame)", "frames/s (wall)", "frames/s (CPU)", "goal",
-                 "vs boxmot")))
+    if args.row:
+        print("ROW " + json.dumps(time_row(args.row, args)))
+        return
+    fps = "frames/s CPU (wall)"
+    head = ("tracker (2D: 30 detections/frame)",
+            *((f"{args.before}: {fps}", f"now: {fps}", "now / before") if args.before
+              else (fps,)), "goal", "vs boxmot")
+    print(table(bench_speed(args), head))
     print()
-    if args.kitti.is_dir():
-        frames = kitti_3d(args.kitti) * args.kitti_repeats
-        wall, cpu = _rate(args.repeats, Ab3dmotTracker, lambda t, d: t.step(d), frames)
-        print(table([("AB3DMOT-style 3D, KITTI 0012", f"{wall:,.0f}", f"{cpu:,.0f}",
-                      ">= 2,000")], ("tracker", "frames/s (wall)", "frames/s (CPU)", "goal")))
-        print()
     if not args.skip_memory:
         print(table(memory_hour(args.hour_frames),
                     ("tracker", "frames", "traced heap after each tenth (MiB)", "end")))
