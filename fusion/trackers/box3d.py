@@ -90,22 +90,31 @@ def _inside(points: F64, poly: F64) -> npt.NDArray[np.bool_]:
     return np.asarray(np.all(cr >= -1e-9, axis=2))
 
 
-def _hull_candidates() -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+def _hull_candidates() -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64],
+                                 npt.NDArray[np.int64]]:
     """The edges ``i → j`` that can bound the hull of two boxes' corners (``0..3`` the first
-    box's, ``4..7`` the second's, each counter-clockwise): each box's own edges and every
-    edge from a corner of one to a corner of the other. A diagonal or a clockwise edge of one
-    box has a corner of that box on its right by the box's area (``l · w``), far beyond the
-    test's tolerance, so it never passes."""
-    own = [(k, (k + 1) % 4) for k in range(4)]
-    edges = own + [(i + 4, j + 4) for i, j in own]
-    edges += [(i, j) for i in range(4) for j in range(4, 8)]
+    box's, ``4..7`` the second's, each counter-clockwise), and the corners each must have on its
+    left: a box's own edge, the other box's four corners; an edge from a corner of one box to a
+    corner of the other, the two neighbours of each end.
+
+    The other tests of "every point on the left" pass or fail with these: a diagonal or a
+    clockwise edge of a box has a corner of that box on its right by the box's area, a box's
+    own edge has its other two corners on its left by as much, and a line through a corner with
+    both neighbours on its left has the opposite corner (their sum less the corner) there too —
+    each by a margin of the box's size, far beyond the test's tolerance (boxes have positive
+    sizes)."""
+    nxt = [1, 2, 3, 0, 5, 6, 7, 4]
+    prv = [3, 0, 1, 2, 7, 4, 5, 6]
+    own = [(k, nxt[k]) for k in range(8)]
+    edges = own + [(i, j) for i in range(4) for j in range(4, 8)]
     edges += [(j, i) for i in range(4) for j in range(4, 8)]
+    checks = [[4, 5, 6, 7] if i < 4 else [0, 1, 2, 3] for i, _ in own]
+    checks += [[prv[i], nxt[i], prv[j], nxt[j]] for i, j in edges[8:]]
     i, j = np.array(edges).T
-    return i.astype(np.int64), j.astype(np.int64)
+    return i.astype(np.int64), j.astype(np.int64), np.array(checks, np.int64)
 
 
-_CI, _CJ = _hull_candidates()
-_FIRST_EDGE = np.array([int(np.argmax(np.equal(_CI, i))) for i in range(8)])
+_CI, _CJ, _CK = _hull_candidates()
 _LOWER = np.tril(np.ones((8, 8), bool), -1)
 
 
@@ -115,26 +124,29 @@ def _hull_area(points: F64) -> F64:
     left, none strictly between) of ``cross(p_i, p_j) / 2``; a point equal to an earlier one
     counts once. The sum runs over an ``8 × 8`` table of the edges, in its order."""
     n = points.shape[0]
-    ci, cj = _CI, _CJ
-    e = points[:, cj] - points[:, ci]  # (P, E, 2): p_j - p_i
-    d = points[:, np.newaxis, :, :] - points[:, ci, np.newaxis, :]  # (P, E, 8, 2): p_k - p_i
-    ex, ey, dx, dy = e[..., 0], e[..., 1], d[..., 0], d[..., 1]
-    fx, fy = dx[:, _FIRST_EDGE], dy[:, _FIRST_EDGE]  # (P, 8, 8): p_k - p_i for every i
+    ci, cj, ck = _CI, _CJ, _CK
+    f = points[:, np.newaxis, :, :] - points[:, :, np.newaxis, :]  # (P, 8, 8, 2): p_k - p_i
+    fx, fy = f[..., 0], f[..., 1]
     dup = np.any((fx * fx + fy * fy < EPS) & _LOWER, axis=2)
+    ex, ey = fx[:, ci, cj], fy[:, ci, cj]  # (P, E): p_j - p_i
     len2 = ex * ex + ey * ey
     scale = EPS * np.maximum(1.0, len2)
-    cr = ex[..., np.newaxis] * dy - ey[..., np.newaxis] * dx
-    left = np.all((cr >= -scale[..., np.newaxis]) | dup[:, np.newaxis, :], axis=2)
+    ck_rows = ci[:, np.newaxis]
+    cr = ex[..., np.newaxis] * fy[:, ck_rows, ck] - ey[..., np.newaxis] * fx[:, ck_rows, ck]
+    left = np.all((cr >= -scale[..., np.newaxis]) | dup[:, ck], axis=2)
     ok = left & ~dup[:, ci] & ~dup[:, cj]
     p, c = np.nonzero(ok)
-    s = scale[p, c][:, np.newaxis]
-    near = (np.abs(cr[p, c]) <= s) & ~dup[p]
-    near[np.arange(p.size), ci[c]] = False  # the edge's own ends are never between
-    near[np.arange(p.size), cj[c]] = False
-    if near.any():
-        dot = dx[p, c] * ex[p, c][:, np.newaxis] + dy[p, c] * ey[p, c][:, np.newaxis]
-        between = np.any(near & (dot > s) & (dot < len2[p, c][:, np.newaxis] - s), axis=1)
-        ok[p[between], c[between]] = False
+    if p.size:
+        dx, dy = fx[p, ci[c]], fy[p, ci[c]]  # (K, 8): p_k - p_i of the edges that pass
+        ux, uy = ex[p, c][:, np.newaxis], ey[p, c][:, np.newaxis]
+        s = scale[p, c][:, np.newaxis]
+        near = (np.abs(ux * dy - uy * dx) <= s) & ~dup[p]
+        near[np.arange(p.size), ci[c]] = False  # the edge's own ends are never between
+        near[np.arange(p.size), cj[c]] = False
+        if near.any():
+            dot = dx * ux + dy * uy
+            between = np.any(near & (dot > s) & (dot < len2[p, c][:, np.newaxis] - s), axis=1)
+            ok[p[between], c[between]] = False
     x, y = points[:, ci, 0], points[:, ci, 1]
     xj, yj = points[:, cj, 0], points[:, cj, 1]
     table = np.zeros((n, 8, 8))
