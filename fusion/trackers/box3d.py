@@ -35,8 +35,9 @@ def _clip_area(subject: F64, clip: F64) -> F64:
     (``(P, 4, 2)`` each): the convex hull of the corners of each inside the other and of the
     edges' crossings — the polygon AB3DMOT's ``polygon_clip`` builds, whose hull area it takes."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        in_a = _inside(subject, clip)
-        in_b = _inside(clip, subject)
+        n = subject.shape[0]
+        inside = _inside(np.concatenate([subject, clip]), np.concatenate([clip, subject]))
+        in_a, in_b = inside[:n], inside[n:]
         p1 = subject[:, :, np.newaxis, :]
         r = subject[:, _NEXT, np.newaxis, :] - p1
         q = clip[:, np.newaxis, :, :]
@@ -69,8 +70,9 @@ def _convex_area(points: F64, valid: npt.NDArray[np.bool_]) -> F64:
     d = points - centre[:, np.newaxis, :]
     angle = np.where(valid, np.arctan2(d[..., 1], d[..., 0]), np.inf)
     order = np.argsort(angle, axis=1)
-    pts = np.take_along_axis(points, order[:, :, np.newaxis], axis=1)
-    ok = np.take_along_axis(valid, order, axis=1)
+    rows = np.arange(points.shape[0])[:, np.newaxis]
+    pts = points[rows, order]
+    ok = valid[rows, order]
     pts = np.where(ok[:, :, np.newaxis], pts, pts[:, :1, :])
     nxt = pts[:, _roll(pts.shape[1]), :]
     area = 0.5 * np.abs(np.sum(pts[..., 0] * nxt[..., 1] - pts[..., 1] * nxt[..., 0], axis=1))
