@@ -21,6 +21,7 @@ import numpy.typing as npt
 from fusion.errors import FusionError, ModuleConfigError
 from replay.module import ModuleFrame, TransformLookup
 from replay.products import Pose, Product, Scan
+from replay.sources.view_types import POINTFIELD_DTYPES
 from replay.tf import Transform
 
 __all__ = [
@@ -39,7 +40,6 @@ F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 B = npt.NDArray[np.bool_]
 
-_POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
 def rotation_matrix(rotation_xyzw: tuple[float, float, float, float]) -> F64:
@@ -153,7 +153,7 @@ def xyz_from_pointcloud2(cloud: Any) -> F32:
         cols = []
         for key in ("x", "y", "z"):
             f = fields[key]
-            code = _POINTFIELD_DTYPES.get(int(f.datatype))
+            code = POINTFIELD_DTYPES.get(int(f.datatype))
             if code is None:
                 raise FusionError(f"PointCloud2 field {key!r} has unknown datatype {f.datatype}")
             dtype = np.dtype(order + code)

@@ -31,6 +31,7 @@ from fusion.errors import FusionError, ModuleConfigError
 from replay.errors import TransformError
 from replay.module import ModuleFrame
 from replay.products import ImagePoints, Points, Product
+from replay.sources.view_types import POINTFIELD_DTYPES
 
 __all__ = [
     "CAMERA_MODELS",
@@ -50,7 +51,6 @@ F64 = npt.NDArray[np.float64]
 B = npt.NDArray[np.bool_]
 
 CAMERA_MODELS = ("auto", "p", "kd")
-_POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
 def _field(msg: Any, name: str) -> Any:
@@ -233,7 +233,7 @@ def cloud_columns(value: Any, *, source: str = "points") -> tuple[F32, F32, F32,
     order = ">" if bool(cloud.is_bigendian) else "<"
     formats = []
     for key in "xyz":
-        code = _POINTFIELD_DTYPES.get(int(by_name[key].datatype))
+        code = POINTFIELD_DTYPES.get(int(by_name[key].datatype))
         if code is None:
             raise FusionError(f"{where}: field {key!r} has unknown datatype "
                               f"{by_name[key].datatype}")

@@ -15,6 +15,7 @@ The point estimate is the metric of the full data; ``std`` is the bootstrap stan
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -62,6 +63,9 @@ class ConfidenceInterval:
     high: float
     confidence: float
     n_resamples: int
+    n_undefined: int = 0
+    """Resamples whose statistic is undefined (NaN: e.g. a ratio whose denominator no drawn
+    unit has); the interval and the standard error are over the others."""
 
     def __str__(self) -> str:
         return f"{self.value:.4f} ± {self.std:.4f} [{self.low:.4f}, {self.high:.4f}]"
@@ -69,10 +73,15 @@ class ConfidenceInterval:
 
 def _interval(value: float, samples: np.ndarray, confidence: float) -> ConfidenceInterval:  # type: ignore[type-arg]
     tail = (1.0 - confidence) / 2.0
-    lo, hi = np.quantile(samples, [tail, 1.0 - tail])
+    defined = samples[~np.isnan(samples)]
+    if defined.size:
+        lo, hi = np.quantile(defined, [tail, 1.0 - tail])
+        std = float(np.std(defined, ddof=1)) if defined.size > 1 else 0.0
+    else:
+        lo = hi = std = math.nan
     return ConfidenceInterval(
-        value=float(value), std=float(np.std(samples, ddof=1)) if samples.size > 1 else 0.0,
-        low=float(lo), high=float(hi), confidence=confidence, n_resamples=int(samples.size),
+        value=float(value), std=std, low=float(lo), high=float(hi), confidence=confidence,
+        n_resamples=int(samples.size), n_undefined=int(samples.size - defined.size),
     )  # fmt: skip
 
 

@@ -184,7 +184,8 @@ class BlockInterval:
     def as_dict(self) -> dict[str, Any]:
         ci = self.interval
         return {"value": ci.value, "std": ci.std, "low": ci.low, "high": ci.high,
-                "confidence": ci.confidence, "resamples": ci.n_resamples, "method": self.method,
+                "confidence": ci.confidence, "resamples": ci.n_resamples,
+                "undefined_resamples": ci.n_undefined, "method": self.method,
                 "block_length": self.block_length, "block_lengths": list(self.block_lengths),
                 "n": self.n, "n_units": self.n_units,
                 "meaningful": self.meaningful, "note": self.note}  # fmt: skip
@@ -198,9 +199,17 @@ def _guard(ci: ConfidenceInterval, n_units: int, unit_name: str) -> tuple[bool, 
             f"not a confidence interval: only {n_units} independent {unit_name} (need at least "
             f"{MIN_UNITS}); the resamples can only recombine these"
         )
+    if ci.n_undefined:
+        notes.append(
+            f"{ci.n_undefined} of {ci.n_resamples} resamples drew no unit the statistic is "
+            "defined on and are left out of the interval"
+            if ci.n_undefined < ci.n_resamples else "undefined in every resample"
+        )
     span = ci.high - ci.low
     tol = 1e-12 * max(1.0, abs(ci.value))
-    if not ci.low - tol <= ci.value <= ci.high + tol:
+    if ci.n_undefined == ci.n_resamples:
+        pass
+    elif not ci.low - tol <= ci.value <= ci.high + tol:
         notes.append("the point estimate lies outside its interval")
     elif span > tol and (ci.value - ci.low <= tol or ci.high - ci.value <= tol):
         notes.append("the point estimate lies on the interval's edge")

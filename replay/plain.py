@@ -45,6 +45,8 @@ def plain(value: Any, *, bytes_as: str = "list") -> Any:
     names = getattr(value, "_fields", None)
     if isinstance(names, tuple) and isinstance(value, tuple):
         return {n: plain(v, bytes_as=bytes_as) for n, v in zip(names, value, strict=True)}
+    if isinstance(names, tuple) and not isinstance(value, type):  # a lazy view (LaserScanView)
+        return {n: plain(getattr(value, n), bytes_as=bytes_as) for n in names}
     if isinstance(value, list | tuple):
         return [plain(v, bytes_as=bytes_as) for v in value]
     if isinstance(value, dict):

@@ -59,6 +59,11 @@ class Cell:
     def on_edge(self) -> bool:
         return "edge" in self.note or "outside" in self.note
 
+    @property
+    def partial(self) -> bool:
+        """Some resamples drew no unit the statistic is defined on (left out of the interval)."""
+        return "left out of the interval" in self.note
+
     def scaled(self, k: float) -> Cell:
         return Cell(value=self.value * k, low=self.low * k, high=self.high * k, n=self.n,
                     meaningful=self.meaningful, note=self.note, method=self.method,

@@ -133,6 +133,7 @@ def _quoted_notes(numbers: Mapping[Reference, int], *, tex: bool) -> list[str]:
 
 NO_INTERVAL = "‡"
 ON_EDGE = "§"
+PARTIAL = "†"
 
 
 def _our_cell(summary: Summary, s: str, c: Column, best: set[str], *, tex: bool) -> str:
@@ -146,6 +147,7 @@ def _our_cell(summary: Summary, s: str, c: Column, best: set[str], *, tex: bool)
     if math.isfinite(cell.low) and cell.meaningful:
         lo, hi = fmt(cell.low, d), fmt(cell.high, d)
         edge = (r"\textsuperscript{\S}" if tex else ON_EDGE) if cell.on_edge else ""
+        edge += (r"\textsuperscript{\dag}" if tex else PARTIAL) if cell.partial else ""
         v += rf" {{\scriptsize[{lo}, {hi}]}}{edge}" if tex else f" [{lo}, {hi}]{edge}"
     elif not cell.meaningful and cell.n > 0 and math.isfinite(cell.value):
         v += r"\textsuperscript{\ddag}" if tex else NO_INTERVAL
@@ -180,6 +182,12 @@ def table_notes(summary: Summary, *, tex: bool) -> list[str]:
         lines.append(mark + esc(" the point estimate lies on or outside its interval (a "
                                 "statistic at the edge of what resampling reaches): read the "
                                 "interval with care."))
+    if any(c.partial and c.meaningful for c in cells):
+        mark = r"\dag{}" if tex else PARTIAL
+        lines.append(mark + esc(" some resamples held none of the units this statistic is "
+                                "defined on (e.g. no scene with such beams); the interval is "
+                                "over the others, and it conditions on at least one being "
+                                "drawn."))
     if any(c.std is not None for c in cells):
         lines.append(esc("±: standard deviation over the strategy's seeds (each seed's value "
                          "in seeds.md)."))

@@ -66,6 +66,8 @@ def _fields(value: Any) -> Iterator[tuple[str, Any]] | None:
     names = getattr(value, "_fields", None)  # the typed views (NamedTuples)
     if isinstance(names, tuple) and isinstance(value, tuple):
         return zip(names, value, strict=True)
+    if isinstance(names, tuple) and not isinstance(value, type):  # a lazy view (LaserScanView)
+        return ((n, getattr(value, n)) for n in names)
     descriptor = getattr(value, "DESCRIPTOR", None)  # protobuf: every field, set or not
     if descriptor is not None and hasattr(value, "ListFields"):
         return (_pb_field(value, f.name) for f in descriptor.fields)

@@ -25,6 +25,7 @@ from replay.rerun_sink.stream import (
     xyzw,
 )
 from replay.sources.base import Message
+from replay.sources.view_types import POINTFIELD_DTYPES
 
 __all__ = ["MESSAGE_CONVERTERS", "TF_TYPES", "MessageConverter"]
 
@@ -38,16 +39,6 @@ MessageConverter = Callable[[SinkStream, Message, str], None]
 # Decoders for raw ROS messages (rosbags classes or the typed views)
 # --------------------------------------------------------------------------------------------
 
-_POINTFIELD_DTYPES: Mapping[int, str] = {
-    1: "i1",
-    2: "u1",
-    3: "i2",
-    4: "u2",
-    5: "i4",
-    6: "u4",
-    7: "f4",
-    8: "f8",
-}
 
 
 def _cloud_array(data: Any) -> np.ndarray[Any, Any]:
@@ -57,7 +48,7 @@ def _cloud_array(data: Any) -> np.ndarray[Any, Any]:
     formats: list[str] = []
     offsets: list[int] = []
     for f in data.fields:
-        code = _POINTFIELD_DTYPES.get(int(f.datatype))
+        code = POINTFIELD_DTYPES.get(int(f.datatype))
         if code is None or f.name in names:
             continue
         count = int(getattr(f, "count", 1) or 1)

@@ -117,6 +117,35 @@ def test_ratio_statistics_resample_rows() -> None:
     assert ci.low < 0.6 < ci.high or ci.low == ci.high == 0.6
 
 
+def test_resamples_where_a_ratio_is_undefined_are_counted_and_left_out() -> None:
+    # Per-beam [squared error, is-glass] rows of 27 scenes, only 3 of which hold glass beams:
+    # the glass RMSE is 0/0 in every resample that draws none of the three ((24/27)^27, 4 %).
+    rng = np.random.default_rng(7)
+    scenes = {f"s{k}": np.column_stack([rng.uniform(0, 4, 20), np.zeros(20)]) for k in range(24)}
+    for k in range(3):
+        glass = rng.uniform(0, 4, 20)
+        scenes[f"g{k}"] = np.column_stack([glass, (np.arange(20) < 10).astype(float)])
+
+    def glass_rmse(r: np.ndarray) -> float:
+        n = r[:, 1].sum()
+        return math.sqrt(float((r[:, 0] * r[:, 1]).sum() / n)) if n else math.nan
+
+    ci = cluster_bootstrap(scenes, statistic=glass_rmse, n_resamples=400, seed=3)
+    undefined = ci.interval.n_undefined
+    assert undefined == pytest.approx(400 * (24 / 27) ** 27, rel=0.5)
+    assert math.isfinite(ci.low) and math.isfinite(ci.high) and ci.low <= ci.value <= ci.high
+    assert f"{undefined} of 400 resamples drew no unit" in ci.note
+    assert "outside" not in ci.note and ci.as_dict()["undefined_resamples"] == undefined
+    # Defined everywhere: nothing is counted or said.
+    whole = cluster_bootstrap(scenes, statistic=lambda r: float(r[:, 0].mean()), n_resamples=100)
+    assert whole.interval.n_undefined == 0 and "resamples" not in whole.note
+    # Undefined everywhere: no interval, said once.
+    none = cluster_bootstrap({k: v for k, v in scenes.items() if k.startswith("s")},
+                             statistic=glass_rmse, n_resamples=50)
+    assert none.interval.n_undefined == 50 and math.isnan(none.low)
+    assert none.note == "undefined in every resample"
+
+
 def test_sign_flip_test_equals_scipy_permutation_test() -> None:
     rng = np.random.default_rng(5)
     for n in (5, 9, 12):

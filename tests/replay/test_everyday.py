@@ -202,3 +202,16 @@ def test_echo_json_scan_keeps_infinities(shared_dir: Path,
                  "--limit", "1"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["data"]["range"] == "inf"  # strict JSON: non-finite floats as strings
+
+
+def test_echo_json_laserscan_has_its_fields(capsys: pytest.CaptureFixture[str]) -> None:
+    # LaserScan decodes to a lazy view (not a NamedTuple): echo still prints its ROS fields
+    shipped = Path(__file__).resolve().parents[2] / "recordings" / "indoor_test.mcap"
+    assert main(["echo", str(shipped), "--topic", "/scan", "--json", "--limit", "1"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    with open_recording(shipped) as rec:
+        scan = next(m for m in rec.messages(topics=["/scan"])).data
+    assert doc["data"]["header"]["frame_id"] == scan.header.frame_id
+    assert doc["data"]["angle_increment"] == scan.angle_increment
+    assert len(doc["data"]["ranges"]) == len(scan.ranges) == 360
+    assert set(doc["data"]) == set(scan._fields)
