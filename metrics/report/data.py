@@ -64,8 +64,8 @@ class Pool:
     payload: dict[tuple[int, int], Any] = field(default_factory=dict)
     memo: dict[bytes, Mapping[str, float]] = field(default_factory=dict)
     parts: dict[tuple[int, int, str, bytes], Any] = field(default_factory=dict)
-    """Per (owner, sequence, group, chosen positions) an evaluated part (tracking: a recording
-    drawn whole, or k times whole, by a cluster bootstrap recurs in many resamples)."""
+    """Per (owner, sequence, group) the evaluation of a whole recording (tracking: a cluster
+    bootstrap draws recordings whole, once or k times, in many resamples)."""
 
 
 Statistic = Callable[[F64], float]
@@ -410,6 +410,15 @@ def tracking_sequences(result: SavedResult, metric: str, frames_df: Any) -> dict
     return out
 
 
+def _whole_copies(idx: I64, num_frames: int) -> int:
+    """``k`` when the sorted positions ``idx`` hold every frame exactly ``k`` times, else 0."""
+    if num_frames == 0 or idx.size == 0 or idx.size % num_frames:
+        return 0
+    k = idx.size // num_frames
+    counts = np.bincount(idx, minlength=num_frames)
+    return k if counts.size == num_frames and bool(np.all(counts == k)) else 0
+
+
 class TrackingData(IndexData):
     """Sequences rebuilt from the chosen frames (in time order, repeats adjacent, ids relabelled)
     and combined the TrackEval way; resampling frames nudges association scores (AssA, IDF1)
@@ -441,18 +450,20 @@ class TrackingData(IndexData):
         results = []
         for seqs, idx, (owner, sequence) in parts:
             for g, q in seqs.items():
-                key = (owner, sequence, g, idx.tobytes())
-                if key in memo:
-                    results.append(memo[key])
+                copies = _whole_copies(idx, q.num_frames)
+                if copies:
+                    # A recording drawn whole k times (a cluster bootstrap) is k recordings:
+                    # k copies of its evaluation, combined as TrackEval combines sequences.
+                    # (Its frames repeated in place would count each ID switch once.)
+                    key = (owner, sequence, g, b"whole")
+                    if key not in memo:
+                        memo[key] = evaluate_sequence(q, threshold=threshold)
+                    results.extend([memo[key]] * copies)
                     continue
-                whole = idx.size == q.num_frames and bool(np.all(idx == np.arange(idx.size)))
-                seq = q if whole else sequence_from_frames(
+                seq = sequence_from_frames(
                     gt_ids=[q.gt_ids[i] for i in idx], pred_ids=[q.pred_ids[i] for i in idx],
                     similarity=[q.similarity[i] for i in idx])
-                res = evaluate_sequence(seq, threshold=threshold)
-                if idx.size % max(1, q.num_frames) == 0 and np.unique(idx).size == q.num_frames:
-                    memo[key] = res  # a recording drawn whole k times: it recurs
-                results.append(res)
+                results.append(evaluate_sequence(seq, threshold=threshold))
         if not results:
             return {}
         return {k: float(v) for k, v in combine_results(results).summary().items()}

@@ -182,9 +182,10 @@ def test_a_stochastic_strategy_over_seeds(shared_dir: Path, tmp_path: Path) -> N
     assert "mean ± std" in seeds_md and "4 seeds" in rep.markdown_table
 
 
-def test_tracking_cells_score_a_recording_drawn_whole_once_and_the_same() -> None:
-    """A cluster bootstrap draws whole recordings (some twice): each such part is scored once
-    (Pool.parts) and the statistic equals a fresh evaluation of the same rows."""
+def test_tracking_cells_score_a_recording_drawn_k_times_as_k_recordings() -> None:
+    """A cluster bootstrap draws whole recordings (some twice): a recording drawn k times counts
+    as k recordings (its ID switches k times, as its false positives), each evaluated once
+    (Pool.parts); the statistic equals a fresh evaluation of the same rows."""
     from metrics.report.data import Pool, TrackingData
     from metrics.tracking import combine_results, evaluate_sequence, sequence_from_frames
 
@@ -203,17 +204,20 @@ def test_tracking_cells_score_a_recording_drawn_whole_once_and_the_same() -> Non
         pool.payload[(0, k)] = {"all": q}
         t = np.arange(q.num_frames, dtype=np.float64)
         rows.append(np.stack([np.zeros_like(t), np.full_like(t, k), t], axis=1))
-    stat = TrackingData().statistic("MOTA", pool, {"core_threshold": 0.5})
+    params = {"core_threshold": 0.5}
+    stat = TrackingData().statistic("MOTA", pool, params)
     twice = np.concatenate([rows[0], rows[0], rows[1]])  # recording 0 drawn twice
     got = stat(twice)
-    assert len(pool.parts) == 2  # recording 0 (drawn twice) and 1: both whole, kept
-    doubled = sequence_from_frames(
-        gt_ids=[g for g in seqs[0].gt_ids for _ in range(2)],
-        pred_ids=[p for p in seqs[0].pred_ids for _ in range(2)],
-        similarity=[s for s in seqs[0].similarity for _ in range(2)])
-    want = combine_results([evaluate_sequence(doubled), evaluate_sequence(seqs[1])])
-    assert got == pytest.approx(float(want.summary()["MOTA"]))
-    assert TrackingData().statistic("MOTA", Pool(payload=dict(pool.payload)),
-                                    {"core_threshold": 0.5})(twice) == got
-    stat(rows[1][:3])  # a block of frames: scored, not kept
+    assert len(pool.parts) == 2  # recordings 0 and 1, each evaluated once
+    one, other = evaluate_sequence(seqs[0]), evaluate_sequence(seqs[1])
+    want = combine_results([one, one, other]).summary()
+    assert got == pytest.approx(float(want["MOTA"]))
+    idsw = TrackingData().statistic("IDSW", Pool(payload=dict(pool.payload)), params)(twice)
+    assert one.summary()["IDSW"] > 0
+    assert idsw == 2 * one.summary()["IDSW"] + other.summary()["IDSW"]
+    assert TrackingData().statistic("MOTA", Pool(payload=dict(pool.payload)), params)(twice) == got
+    block = stat(rows[1][:3])  # a block of frames: scored as those frames, not kept
     assert len(pool.parts) == 2
+    part = sequence_from_frames(gt_ids=seqs[1].gt_ids[:3], pred_ids=seqs[1].pred_ids[:3],
+                                similarity=seqs[1].similarity[:3])
+    assert block == pytest.approx(float(evaluate_sequence(part).summary()["MOTA"]))
