@@ -10,7 +10,7 @@ is replaced by the built-in one when that decodes the message.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
@@ -41,6 +41,26 @@ class ChannelDecoder:
     no header."""
     view: bool
     """True when the zero-copy view parser is used."""
+
+
+def _field_type(fielddefs: Mapping[str, Any], msgtype: str, name: str) -> str | None:
+    """The message type of ``msgtype``'s field ``name`` (a nested message), else ``None``."""
+    for field_name, (_node, spec) in fielddefs.get(msgtype, ((), ()))[1]:
+        if field_name == name:
+            return spec if isinstance(spec, str) else None
+    return None
+
+
+def _stamped_header(fielddefs: Mapping[str, Any], msgtype: str) -> bool:
+    """The type's first field is a ``header`` whose ``stamp`` has ``sec`` and ``nanosec`` (a
+    damaged or unusual schema may name a header without them: its messages get no stamp)."""
+    fields = fielddefs.get(msgtype, ((), ()))[1]
+    if not fields or fields[0][0] != "header":
+        return False
+    header = _field_type(fielddefs, msgtype, "header")
+    stamp = _field_type(fielddefs, header, "stamp") if header else None
+    names = {f for f, _ in fielddefs.get(stamp, ((), ()))[1]} if stamp else set()
+    return {"sec", "nanosec"} <= names
 
 
 def _header_stamp(data: Any) -> int | None:
@@ -237,8 +257,7 @@ class DecoderFactory:
                 )
             store = fallback
         fielddefs = store.fielddefs
-        first = fielddefs[msgtype][1][0] if fielddefs[msgtype][1] else None
-        has_header = first is not None and first[0] == "header"
+        has_header = _stamped_header(fielddefs, msgtype)
         stamp = _header_stamp if has_header else None
         if msgtype in HOT_TYPES:
             parse = parser_for(msgtype, fielddefs, ros1=ros1)

@@ -555,3 +555,31 @@ def test_control_characters_in_a_message_stay_on_one_line(
     for args in (("info",), ("info", "--salvage")):
         rc, lines, _ = cli(capsys, *args, str(bag))
         assert rc in (0, 2) and (rc == 0 or len(lines) == 1), lines
+
+
+@pytest.mark.parametrize("profile", ["ros1", "ros2"])
+def test_a_header_without_stamp_decodes_without_a_stamp(
+        tmp_path: Path, profile: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """Found by ``make fuzz`` (30 min, twice: a flipped bit in a stored definition made the
+    header's ``stamp`` a ``stamq``): ``info --salvage`` and ``view --salvage`` raised a raw
+    AttributeError reading the header stamp. A header without ``stamp.sec/nanosec`` now gives
+    its messages no header stamp (``stamp_ns`` is then the log time), and both finish."""
+    from fuzz_corpus import _gen_writer
+
+    from replay.sources.writer import McapWriter
+
+    path = tmp_path / f"h_{profile}.mcap"
+    _gen_writer(path, McapWriter(path, profile=profile, compression="none"),  # type: ignore[arg-type]
+                ros1=profile == "ros1")
+    data = path.read_bytes()
+    field = b"time stamp" if profile == "ros1" else b"builtin_interfaces/Time stamp"
+    assert field in data
+    path.write_bytes(data.replace(field, field[:-1] + b"q"))
+    rc, lines, out_text = cli(capsys, "info", "--salvage", str(path))
+    assert rc == 0 and "/sonar" in out_text, lines
+    with open_recording(path, salvage=True) as rec:
+        msgs = list(rec.messages(topics=["/sonar"]))
+        assert msgs and all(m.stamp_ns == m.log_time_ns for m in msgs)  # no header stamp
+    out = tmp_path / "h.rrd"
+    rc, lines, _ = cli(capsys, "view", "--salvage", "--rrd", str(out), str(path))
+    assert rc == 0 and out.is_file(), lines
