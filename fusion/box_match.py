@@ -153,7 +153,7 @@ def match_boxes(camera_xyxy: npt.ArrayLike, object_xyxy: npt.ArrayLike, *,
     Returns pairs ``(K, 2)`` (camera index, object index), their scores and IoUs.
     ``object_centres_px`` (``(M, 2)``, the projected 3D centres) replaces the image-box centres
     in the centre distance where given (``centre_in_box`` needs them)."""
-    from scipy.optimize import linear_sum_assignment
+    from replay.lsap import linear_sum_assignment
 
     cam = np.asarray(camera_xyxy, dtype=np.float64).reshape(-1, 4)
     obj = np.asarray(object_xyxy, dtype=np.float64).reshape(-1, 4)

@@ -76,7 +76,7 @@ def match_to_truth(estimated_xyxy: npt.ArrayLike, truth_xyxy: npt.ArrayLike, *,
     boxes over the pairs with IoU ≥ ``min_iou``: pairs below the threshold are removed before
     the assignment (as :mod:`metrics.detection` does), so a sub-threshold pair never takes a
     box away from a good one."""
-    from metrics.lsap import linear_sum_assignment
+    from replay.lsap import linear_sum_assignment
 
     iou = iou_matrix(estimated_xyxy, truth_xyxy)
     if iou.size == 0:

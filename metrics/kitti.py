@@ -23,13 +23,13 @@ import numpy as np
 import numpy.typing as npt
 
 from metrics.errors import FormatError, MetricsError
-from metrics.lsap import linear_sum_assignment
 from metrics.similarity import center_similarity, iou_2d, iou_3d, iou_bev
 from metrics.track_files import MAX_FRAMES, check_frames, check_nonempty, check_overlap, check_sizes
 from metrics.tracking import SequenceData, sequence_from_frames
 from replay.convert.kitti_files import CLASS_IDS, KittiFormatError, KittiLabels
 from replay.convert.kitti_files import read_kitti_calib as _read_calib
 from replay.convert.kitti_files import read_kitti_labels as _read_labels
+from replay.lsap import linear_sum_assignment
 
 __all__ = [
     "CLASS_IDS",

@@ -23,7 +23,6 @@ import numpy as np
 import numpy.typing as npt
 
 from metrics.errors import FormatError, MetricsError, MetricsWarning
-from metrics.lsap import linear_sum_assignment
 from metrics.track_files import (
     MAX_FRAMES,
     check_frames,
@@ -33,6 +32,7 @@ from metrics.track_files import (
     check_sizes,
 )
 from metrics.tracking import SequenceData
+from replay.lsap import linear_sum_assignment
 
 __all__ = [
     "DISTRACTOR_CLASSES",

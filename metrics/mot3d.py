@@ -30,8 +30,8 @@ import numpy.typing as npt
 
 from metrics.errors import MetricsError
 from metrics.kitti import CLASS_IDS, KittiLabels, boxes_z_up, read_kitti_labels
-from metrics.lsap import linear_sum_assignment
 from metrics.similarity import iou_3d
+from replay.lsap import linear_sum_assignment
 
 __all__ = [
     "NUM_SAMPLE_POINTS",

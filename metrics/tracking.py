@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from metrics.errors import MetricsError
-from metrics.lsap import linear_sum_assignment
+from replay.lsap import linear_sum_assignment
 
 __all__ = [
     "HOTA_ALPHAS",

@@ -125,7 +125,7 @@ def _pairs(rows: I64, cols: I64) -> I64:
 
 
 def _lsa(cost: F64) -> I64:
-    from scipy.optimize import linear_sum_assignment
+    from replay.lsap import linear_sum_assignment
 
     return _pairs(*linear_sum_assignment(cost))
 

@@ -1,12 +1,13 @@
 """scipy's ``linear_sum_assignment`` without importing the rest of ``scipy.optimize``.
 
 ``from scipy.optimize import linear_sum_assignment`` executes all of ``scipy.optimize`` (and
-``scipy.linalg``, ``scipy.sparse`` … behind it): about 0.3 s of a ``metrics track`` run on these
-machines, for one function that lives in its own C extension, ``scipy/optimize/_lsap``. This
-module loads that extension file directly (registered under its own name, so a later ``import
-scipy.optimize`` reuses it) and falls back to the ordinary import where the file is not where
-scipy 1.9+ puts it. The function is scipy's own, so every assignment (ties included) is the one
-TrackEval gets.
+``scipy.linalg``, ``scipy.sparse`` … behind it: 444 modules, about 22 MiB of heap): about 0.3 s
+of a ``metrics track`` run on these machines, for one function that lives in its own C
+extension, ``scipy/optimize/_lsap``. This module loads that extension file directly
+(registered under its own name, so a later ``import scipy.optimize`` reuses it) and falls back
+to the ordinary import where the file is not where scipy 1.9+ puts it. The function is scipy's
+own, so every assignment (ties included) is the one TrackEval gets. It lives in ``replay/`` so
+that the trackers and box matching in ``fusion/`` and the metrics in ``metrics/`` share it.
 """
 
 from __future__ import annotations
