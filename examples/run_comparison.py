@@ -10,21 +10,23 @@ placeholders, ``compare`` every strategy, build the report.
 
 (``make driving``, ``make tracking``, ``make kitti-tracking``.) The defaults run in minutes on
 two shared cores; the issues' full runs are ``--seeds 5 --duration-s 20`` (driving) and
-``--seeds 10 --duration-s 30`` (tracking), an hour or more there. ``driving`` simulates full
-drives (LiDAR clouds, 5 Hz images) for ``examples/driving/compare.toml``, and with
-``--kitti-root`` (a KITTI object ``training/`` folder) also converts its frames and runs
-``examples/driving/kitti_object.toml``, printing each box's distance beside the label's.
-``tracking`` simulates detection-only drives (``--image-hz 0 --no-points``) for
-``examples/tracking/compare.toml``. Both write the side-by-side ``.rrd`` of every strategy on
-the first drive of each scene (``--rrd-frames`` frames) into ``OUT/side_by_side/rrd/``.
-The tracking comparisons run ``compare --no-report`` and write the test role's table of each
-metric into ``OUT/results/tables/`` (the report's cells and quoted figures, 100 / 200
-resamples, no pairwise matrix): tracking cells re-score TrackEval on every resample, so
-``fusion-replay report OUT/results --out OUT/report`` (every tag, recording and pair) takes
-hours on two cores. ``kitti-tracking`` converts KITTI tracking sequence 0012
-with its PointRCNN detections for ``examples/tracking/kitti.toml``. Drives already in
-``OUT/drives-<T>s`` are kept (same arguments, same bytes), results are cached by ``compare``; the
-KITTI recordings go to ``OUT/kitti`` (non-commercial data: keep them out of the project).
+``--seeds 10 --duration-s 30`` (tracking): 8 and 16 minutes on the shared 2-core machine.
+``driving`` simulates full drives (LiDAR clouds, 5 Hz images) for
+``examples/driving/compare.toml``, and with ``--kitti-root`` (a KITTI object ``training/``
+folder) also converts its frames and runs ``examples/driving/kitti_object.toml``, printing each
+box's distance beside the label's. ``tracking`` simulates detection-only drives (``--image-hz 0
+--no-points``) for ``examples/tracking/compare.toml``. Both write the side-by-side ``.rrd`` of
+every strategy on the first drive of each scene (``--rrd-frames`` frames) into
+``OUT/side_by_side/rrd/``. The tracking comparisons run ``compare --no-report`` and write the
+test role's table of each metric into ``OUT/results/tables/`` (the report's cells and quoted
+figures, 100 / 200 resamples, no pairwise matrix): tracking cells re-score TrackEval on every
+resample, so ``fusion-replay report OUT/results --out OUT/report`` (every tag, recording and
+pair) takes hours on two cores; ``tracking`` adds ``OUT/results/tables/paired.md``, the paired
+differences of the study's orderings and the ablations (:data:`TRACKER_PAIRS`).
+``kitti-tracking`` converts KITTI tracking sequence 0012 with its PointRCNN detections for
+``examples/tracking/kitti.toml``. Drives already in ``OUT/drives-<T>s`` are kept (same
+arguments, same bytes), results are cached by ``compare``; the KITTI recordings go to
+``OUT/kitti`` (non-commercial data: keep them out of the project).
 """
 
 from __future__ import annotations
@@ -110,6 +112,46 @@ def test_tables(results: Path, out: Path, *, resamples: int) -> None:
         print(f"## {metric}\n\n{text}\n")
 
 
+TRACKER_PAIRS = (("ds_sort", "ds_bytetrack"), ("cam_sort", "cam_bytetrack"),
+                 ("ds_deepsort", "ds_ukf_deepsort"), ("cam_deepsort", "cam_ukf_deepsort"),
+                 ("ds_deepsort", "ds_ukf_only"), ("ds_deepsort", "ds_motion_iou_only"))
+"""The study's orderings (SORT < ByteTrack, DeepSORT < improved DeepSORT) and the ablations."""
+
+
+def paired_tables(results: Path, out: Path, *, resamples: int) -> None:
+    """``out/paired.md``: B − A of each pair of :data:`TRACKER_PAIRS` on the same drives (paired
+    bootstrap over the test recordings, sign-flip p-value), MOTA, HOTA, IDF1 and IDSW of both
+    classes together — the report's paired cells, for these pairs only (its full pairwise
+    matrix of a tracking comparison takes hours)."""
+    from metrics.report.summary import summarise
+    from metrics.results import find_results
+
+    found = find_results(results)
+    recordings = sorted({r.recording for r in found})
+    have = {r.strategy for r in found}
+    lines = ["| B − A | MOTA | HOTA | IDF1 | IDSW |", "|---|---|---|---|---|"]
+    for a, b in TRACKER_PAIRS:
+        if not {a, b} <= have:
+            continue
+        table = summarise([r for r in found if r.strategy in (a, b)], scope="test",
+                          recordings=recordings, resamples=resamples, baseline=a)
+        cells = []
+        for stat in ("MOTA", "HOTA", "IDF1", "IDSW"):
+            p = table.paired.get((b, f"mot/{stat}"))
+            pv = "p < 0.001" if p is not None and p.p_value < 0.001 else (
+                f"p = {p.p_value:.3f}" if p is not None else "")
+            cells.append("–" if p is None else
+                         f"{p.difference:+.2f} [{p.low:+.2f}, {p.high:+.2f}], {pv}")
+        lines.append(f"| {b} − {a} | " + " | ".join(cells) + " |")
+    lines += ["", f"Paired cluster bootstrap over the {len(recordings)} test recordings "
+              f"({resamples} resamples); p: two-sided sign-flip test on the per-recording "
+              "differences (not adjusted across pairs)."]
+    text = "\n".join(lines) + "\n"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "paired.md").write_text(text)
+    print(f"## paired\n\n{text}")
+
+
 def side_by_side(toml: Path, out: Path, *, recordings: int, frames: int,
                  strategies: list[str] | None = None) -> None:
     """The strategies side by side in Rerun on the first drive of each scene (the first
@@ -185,6 +227,7 @@ def main() -> None:
     compare(toml, out / "results", strategies=args.strategy, rrd=False, report=not tracking)
     if tracking:
         test_tables(out / "results", out / "results" / "tables", resamples=100)
+        paired_tables(out / "results", out / "results" / "tables", resamples=200)
     if not args.no_rrd:
         side_by_side(toml, out / "side_by_side", recordings=1, frames=args.rrd_frames,
                      strategies=args.strategy)
