@@ -141,11 +141,15 @@ def test_the_studys_table_7_checks_on_the_test_scenes(test_scene_frames: list[An
              for f in test_scene_frames]  # fmt: skip
     rmse = {n: _window_rmse(test_scene_frames, fused, n)
             for n in ("lidar", "lidar_sonar", "lidar_camera_sonar")}  # fmt: skip
-    # measured: lidar 1.376, lidar_sonar 0.712, lidar_camera_sonar 0.642
-    assert 1.3 < rmse["lidar"] < 1.5
-    assert 0.65 < rmse["lidar_sonar"] < 0.78
-    assert 0.58 < rmse["lidar_camera_sonar"] < 0.70
+    # The scenes, the noise and the shipped networks are deterministic: the figures of
+    # docs/indoor_study.md, pinned (2e-3 m leaves room for float differences between machines,
+    # not for a change in the simulator, the features or the models).
+    assert rmse["lidar"] == pytest.approx(1.3757, abs=2e-3)
+    assert rmse["lidar_sonar"] == pytest.approx(0.7124, abs=2e-3)
+    assert rmse["lidar_camera_sonar"] == pytest.approx(0.6423, abs=2e-3)
     assert rmse["lidar_camera_sonar"] < rmse["lidar_sonar"] < 0.55 * rmse["lidar"]
-    # glass is seen through to the room behind: on the glass beams LiDAR alone errs by > 1.5 m
+    # the targets, as they stand: LiDAR alone under 1.5 m over the window, but on the
+    # glass beams (seen through to the room behind) above it; the networks far above 0.06 m
+    assert rmse["lidar"] < 1.5 and min(rmse["lidar_sonar"], rmse["lidar_camera_sonar"]) > 0.06
     glass = _window_rmse(test_scene_frames, fused, "lidar", material="glass")
-    assert glass > 1.5  # measured 2.22
+    assert glass == pytest.approx(2.2236, abs=2e-3) and glass > 1.5
