@@ -16,7 +16,7 @@ from fusion.errors import FusionError
 from fusion.indoor.frames import STRATEGIES, IndoorFrames
 from fusion.rule import RuleParams, fuse_rule
 from fusion.scan_nn import NNConfig, ScanReadings, TrainedModel
-from replay.simulate.indoor import IndoorWorld
+from replay.simulate.indoor_world import IndoorWorld
 
 __all__ = [
     "beam_materials",
@@ -39,9 +39,9 @@ def materials_on_beams(
     world: IndoorWorld, pose_xyyaw: Sequence[float], angles_rad: F64, truth_m: F32
 ) -> I8:
     """``(B,)`` what each beam of a truth scan hits in the simulated ``world``: the index into
-    :data:`replay.simulate.indoor.MATERIALS` (``wall, glass, low, mesh``), ``-1`` where the cast
-    from ``pose_xyyaw`` (the scan frame in ``map``) disagrees with the recorded truth by more than
-    2 cm (or the pose is unknown)."""
+    :data:`replay.simulate.indoor_world.MATERIALS` (``wall, glass, low, mesh``), ``-1`` where
+    the cast from ``pose_xyyaw`` (the scan frame in ``map``) disagrees with the recorded truth by
+    more than 2 cm (or the pose is unknown)."""
     out = np.full(np.shape(angles_rad), -1, dtype=np.int8)
     x, y, yaw = (float(v) for v in pose_xyyaw)
     if not math.isfinite(x):

@@ -8,14 +8,8 @@ obstacles and mesh curtains.
 from __future__ import annotations
 
 from replay.simulate.errors import SimulationError
-from replay.simulate.indoor import (
-    LAYOUTS,
-    IndoorWorld,
-    OccupancyMap,
-    Segment,
-    SimulationSummary,
-    simulate_indoor,
-)
+from replay.simulate.indoor import SimulationSummary, simulate_indoor
+from replay.simulate.indoor_world import LAYOUTS, IndoorWorld, OccupancyMap, Segment
 
 __all__ = [
     "LAYOUTS",

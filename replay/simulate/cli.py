@@ -7,7 +7,8 @@ from pathlib import Path
 import click
 
 from replay.simulate.errors import SimulationError
-from replay.simulate.indoor import LAYOUTS, simulate_indoor
+from replay.simulate.indoor import simulate_indoor
+from replay.simulate.indoor_world import LAYOUTS
 
 __all__ = ["simulate"]
 

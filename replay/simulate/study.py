@@ -56,16 +56,12 @@ import numpy.typing as npt
 from replay.simulate.errors import SimulationError
 from replay.simulate.indoor import (
     LIDAR_MOUNT,
-    ROBOT_RADIUS_M,
     SONAR_MOUNTS,
     Format,
-    IndoorWorld,
-    Material,
-    Segment,
     SimulationSummary,
-    Trajectory,
     write_run,
 )
+from replay.simulate.indoor_world import ROBOT_RADIUS_M, IndoorWorld, Material, Segment, Trajectory
 
 __all__ = [
     "CAPTURE_S",

@@ -22,7 +22,7 @@ from fusion.indoor import (
 )
 from fusion.scan_nn import NNConfig, TrainedModel, training_recordings
 from replay.hashing import content_sha256
-from replay.simulate.indoor import MATERIALS
+from replay.simulate.indoor_world import MATERIALS
 from replay.simulate.study import STUDY_WINDOW_RAD, scene_from_name, simulate_study
 
 torch = pytest.importorskip("torch")

@@ -14,7 +14,7 @@ from fusion.indoor import beam_materials, load_indoor
 from metrics.experiment import ExperimentError, experiment_from_dict, plan_jobs, run_experiment
 from metrics.ranging import cone_surface_masks, range_errors
 from metrics.results import find_results
-from replay.simulate.indoor import MATERIALS
+from replay.simulate.indoor_world import MATERIALS
 
 FRAMES = 6
 CONES = [[-0.432, 0.092], [-0.092, 0.432]]

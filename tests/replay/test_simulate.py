@@ -23,9 +23,8 @@ from replay.simulate.indoor import (
     SONAR_MOUNTS,
     START_NS,
     TOPICS,
-    Trajectory,
-    plan_trajectory,
 )
+from replay.simulate.indoor_world import Trajectory, plan_trajectory
 
 DURATION_S = 6.0
 STORE = get_typestore(Stores.ROS2_HUMBLE)
@@ -450,7 +449,7 @@ def test_shipped_recordings(shipped_dir: Path) -> None:
 
 
 def test_random_layout_rooms_are_seeded_clear_and_hold_glass_before_walls(tmp_path: Path) -> None:
-    from replay.simulate.indoor import random_world
+    from replay.simulate.indoor_world import random_world
 
     rooms = [random_world(seed) for seed in range(4)]
     again = random_world(0)

@@ -40,7 +40,7 @@ from metrics.ranging import cone_surface_masks
 from metrics.results import range_stats
 from replay.errors import TransformError
 from replay.products import Scan
-from replay.simulate.indoor import MATERIALS, IndoorWorld
+from replay.simulate.indoor_world import MATERIALS, IndoorWorld
 from replay.simulate.study import scene_from_name
 
 if TYPE_CHECKING:
