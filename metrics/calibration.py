@@ -10,12 +10,10 @@ by ``fusion-replay calibrate solve`` (its ``calibration.json``).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +22,7 @@ import numpy.typing as npt
 from fusion.calibration.geometry import matrix_of_quat, rotation_angle_deg
 from metrics.errors import MetricsError
 from metrics.report.summary import Cell, Column, Summary
+from replay.calibration import read_calibration_json
 from replay.errors import RecordingError
 from replay.sources import open_recording
 
@@ -97,15 +96,10 @@ class CalibrationScore:
 
 def read_calibration(folder: str | os.PathLike[str]) -> dict[str, Any]:
     """A ``calibrate solve`` folder's ``calibration.json`` (or the file named directly)."""
-    path = Path(folder)
-    file = path / "calibration.json" if path.is_dir() else path
-    try:
-        doc = json.loads(file.read_text())
-    except FileNotFoundError:
-        raise MetricsError(f"{file}: no such file (a folder written by 'fusion-replay calibrate "
-                           "solve' holds it)") from None
-    except (OSError, json.JSONDecodeError) as err:
-        raise MetricsError(f"{file}: cannot read as JSON ({err})") from None
+    file, doc = read_calibration_json(
+        folder, error=lambda f, reason: MetricsError(f"{f}: {reason}"))
+    if not isinstance(doc, dict):
+        raise MetricsError(f"{file}: not a calibration.json (no JSON object)")
     for key in ("method", "reference", "reference_frame", "sensors"):
         if key not in doc:
             raise MetricsError(f"{file}: no {key!r} (not a calibration.json)")

@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from replay.errors import ConfigError
 from replay.tf import StaticTransform
 
-__all__ = ["CALIBRATION_FILE", "load_calibration"]
+__all__ = ["CALIBRATION_FILE", "load_calibration", "read_calibration_json"]
 
 CALIBRATION_FILE = "calibration.json"
 
@@ -30,19 +32,28 @@ def _numbers(source: str, key: str, value: Any, n: int) -> tuple[float, ...]:
     return tuple(float(v) for v in value)
 
 
+def read_calibration_json(folder: str | os.PathLike[str], *, error: Callable[[Path, str], Exception]
+                          ) -> tuple[Path, Any]:
+    """The parsed ``calibration.json`` of a calibration folder (or the file named directly) and
+    the file's path; ``error(file, reason)`` makes the exception raised when it is missing or is
+    not JSON (each package raises its own)."""
+    path = Path(folder)
+    file = path / CALIBRATION_FILE if path.is_dir() else path
+    try:
+        return file, json.loads(file.read_text())
+    except FileNotFoundError:
+        raise error(file, "no such file (a folder written by 'fusion-replay calibrate solve' "
+                    "holds it)") from None
+    except (OSError, json.JSONDecodeError) as err:
+        raise error(file, f"cannot read as JSON ({err})") from None
+
+
 def load_calibration(folder: str | Path) -> tuple[StaticTransform, ...]:
     """The transforms reference frame → each sensor's frame of a calibration folder (or of a
     ``calibration.json`` named directly)."""
-    path = Path(folder)
-    file = path / CALIBRATION_FILE if path.is_dir() else path
+    file, doc = read_calibration_json(
+        folder, error=lambda f, reason: ConfigError(f, "<file>", reason))
     source = str(file)
-    try:
-        doc = json.loads(file.read_text())
-    except FileNotFoundError:
-        raise ConfigError(source, "<file>", "no such file (a folder written by "
-                          "'fusion-replay calibrate solve' holds it)") from None
-    except (OSError, json.JSONDecodeError) as err:
-        raise ConfigError(source, "<file>", f"cannot read as JSON ({err})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("sensors"), dict):
         raise ConfigError(source, "sensors", "must be an object of sensors")
     parent = doc.get("reference_frame")

@@ -11,7 +11,6 @@ at the middle of every board location, and the detections logged beside them.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -27,6 +26,7 @@ from fusion.calibration.detect import load_rig_config
 from fusion.calibration.detections import DetectionSet
 from fusion.calibration.errors import CalibrationError, DetectionError
 from fusion.calibration.geometry import matrix_of_quat
+from replay.calibration import read_calibration_json
 from replay.config import PipelineConfig, pipeline_from_dict
 from replay.products import BoardDetection
 from replay.runner import Runner
@@ -106,14 +106,8 @@ def reprojection_errors(dets: DetectionSet, doc: Mapping[str, Any]) -> tuple[Pai
 
 
 def _read_doc(calib: Path) -> dict[str, Any]:
-    file = calib / "calibration.json" if calib.is_dir() else calib
-    try:
-        doc = json.loads(file.read_text())
-    except FileNotFoundError:
-        raise CalibrationError(f"{file}: no such file (a folder written by 'fusion-replay "
-                               "calibrate solve' holds it)") from None
-    except (OSError, json.JSONDecodeError) as err:
-        raise CalibrationError(f"{file}: cannot read as JSON ({err})") from None
+    file, doc = read_calibration_json(
+        calib, error=lambda f, reason: CalibrationError(f"{f}: {reason}"))
     if not isinstance(doc, dict) or not isinstance(doc.get("sensors"), dict):
         raise CalibrationError(f"{file}: sensors: must be an object of sensors")
     return doc
