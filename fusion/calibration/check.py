@@ -28,6 +28,7 @@ from fusion.calibration.errors import CalibrationError, DetectionError
 from fusion.calibration.geometry import matrix_of_quat
 from replay.calibration import read_calibration_json
 from replay.config import PipelineConfig, pipeline_from_dict
+from replay.outputs import finish, prepare_file
 from replay.products import BoardDetection
 from replay.runner import Runner
 from replay.sources import open_recording
@@ -211,9 +212,7 @@ def check_calibration(recording: str | os.PathLike[str], calib: str | os.PathLik
     if rrd is not None:
         from replay.rerun_sink import RerunSink
 
-        target = Path(rrd)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        partial = target.with_name(target.name + ".partial")
+        partial = prepare_file(Path(rrd))  # the folder made, the path checked
         sink = RerunSink(rrd_path=partial, recording_id=f"calibrate-check-{rec.stem}")
     try:
         found: list[BoardDetection] = []
@@ -231,7 +230,7 @@ def check_calibration(recording: str | os.PathLike[str], calib: str | os.PathLik
                                       [(loc.start_ns + loc.end_ns) // 2 for loc in acc.locations])
             sink.send_blueprint(images_first=_first_views(det_cfg, acc.detections))
             sink.close()
-            os.replace(partial, rrd)
+            finish(partial, Path(rrd))
     finally:
         if partial is not None and partial.exists():
             partial.unlink()

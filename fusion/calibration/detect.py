@@ -23,6 +23,7 @@ from fusion.calibration.accumulate import Accumulated, AccumulateParams, accumul
 from fusion.calibration.errors import DetectionError
 from replay.config import PipelineConfig, pipeline_from_dict
 from replay.errors import ConfigError, ModuleConfigError
+from replay.outputs import finish, prepare_file
 from replay.products import BoardDetection
 from replay.runner import Runner
 
@@ -94,9 +95,7 @@ def detect_recording(recording: str | os.PathLike[str], config: str | os.PathLik
     if rrd is not None:
         from replay.rerun_sink import RerunSink
 
-        target = Path(rrd)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        partial = target.with_name(target.name + ".partial")
+        partial = prepare_file(Path(rrd))  # the folder made, the path checked
         sink = RerunSink(rrd_path=partial, recording_id=f"calibrate-detect-{rec.stem}")
     started = time.perf_counter()
     found: list[BoardDetection] = []
@@ -110,7 +109,7 @@ def detect_recording(recording: str | os.PathLike[str], config: str | os.PathLik
         if sink is not None and partial is not None and rrd is not None:
             sink.send_blueprint()
             sink.close()
-            os.replace(partial, rrd)
+            finish(partial, Path(rrd))
     finally:
         if partial is not None and partial.exists():
             partial.unlink()
