@@ -4,33 +4,50 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
+# Everything installs from the lock in requirements/ (hashes checked): product.txt for the
+# product, test.txt for the test tools, the references and Ray, nodeps.txt for the references
+# that go in without their dependencies. `make lock` refreshes them on purpose.
+LOCK_PRODUCT := requirements/product.txt
+LOCK_TEST := requirements/test.txt
+LOCK_NODEPS := requirements/nodeps.txt
+PIP := $(BIN)/python -m pip install -q --require-hashes
+# Extra pip options, e.g. PIP_OPTS="--extra-index-url URL" where the CPU build of torch
+# (torch==2.13.0+cpu) is not already on the machine.
+PIP_OPTS ?=
 
-.PHONY: install install-test demo test lint bench clean fuzz driving tracking kitti-tracking
+.PHONY: install install-test demo test test-fast lint lock bench clean fuzz driving tracking kitti-tracking wheel-check
 
 # What the product needs (no test tools, no Ray): `make demo` and the CLI.
-$(STAMP): pyproject.toml constraints.txt Makefile
-	@echo "make: creating $(VENV)/ and installing fusion-replay with its dependencies (torch CPU, rerun, ...): a few minutes the first time"
+$(STAMP): pyproject.toml $(LOCK_PRODUCT) Makefile
+	@echo "make: creating $(VENV)/ and installing fusion-replay from $(LOCK_PRODUCT) (torch CPU, rerun, ...): a few minutes the first time"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -c constraints.txt -e .
+	$(PIP) $(PIP_OPTS) -r $(LOCK_PRODUCT)
+	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 	@echo "make: installed; run the CLI as $(BIN)/fusion-replay (or 'source $(BIN)/activate', then fusion-replay)"
 
 # The test suite's tools and reference implementations, and Ray for `compare --executor ray`.
-$(TEST_STAMP): $(STAMP)
-	@echo "make: installing the test tools and the reference implementations (pytest, ruff, mypy, motmetrics, pycocotools, TrackEval, evo, boxmot, Ray)"
-	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,ray]'
-	@# TrackEval is a test-only reference; its PyPI metadata asks for opencv-python, which would
-	@# overwrite the headless build, so it goes in without dependencies (numpy, scipy are here).
-	$(BIN)/python -m pip install -q --no-deps 'trackeval==1.3.0'
-	@# evo is the trajectory-metric reference (test-only); its metadata pulls seaborn, pandas,
-	@# natsort… for its CLI and plots, while evo.core and evo.tools.file_interface need only
-	@# numpy, scipy and rosbags, which are here.
-	$(BIN)/python -m pip install -q --no-deps 'evo==1.38.1'
-	@# boxmot (ByteTrack/OC-SORT parity): its metadata pulls opencv-python, torchvision and timm;
-	@# the two trackers import with what the test extra already brings (lapx, rich, filterpy).
-	$(BIN)/python -m pip install -q --no-deps 'boxmot==25.0.0'
+$(TEST_STAMP): $(STAMP) $(LOCK_TEST) $(LOCK_NODEPS)
+	@echo "make: installing the test tools and the reference implementations from $(LOCK_TEST) and $(LOCK_NODEPS)"
+	$(PIP) $(PIP_OPTS) -r $(LOCK_TEST)
+	@# TrackEval, evo and boxmot are test-only references; their metadata asks for opencv-python
+	@# (which would overwrite the headless build), seaborn/pandas/natsort for evo's CLI and plots,
+	@# torchvision/timm for boxmot's detectors: they go in without dependencies, and what the tests
+	@# import of them needs is in $(LOCK_TEST). `pip check` lists exactly these gaps (README).
+	$(PIP) --no-deps -r $(LOCK_NODEPS)
 	touch $(TEST_STAMP)
+
+# Refresh the lock on purpose (newest versions that satisfy pyproject.toml and requirements/*.in),
+# with uv's resolver; then `make test`. Nothing else ever changes the pins.
+UV_COMPILE = $(BIN)/uv pip compile --quiet --generate-hashes --python-version 3.11 \
+	--python-platform x86_64-manylinux_2_28 --no-emit-find-links $(LOCK_FIND_LINKS)
+LOCK_FIND_LINKS ?= $(if $(wildcard /opt/wheels),--find-links /opt/wheels)
+lock: install-test
+	$(UV_COMPILE) --upgrade pyproject.toml --extra test --extra ray requirements/pins.in \
+		requirements/tools.in -c requirements/constraints.in -o $(LOCK_TEST)
+	$(UV_COMPILE) pyproject.toml requirements/pins.in -c $(LOCK_TEST) -o $(LOCK_PRODUCT)
+	$(UV_COMPILE) --upgrade --no-deps requirements/nodeps.in -o $(LOCK_NODEPS)
+	@echo "make: wrote $(LOCK_TEST), $(LOCK_PRODUCT), $(LOCK_NODEPS); run 'make test' before committing them"
 
 install: $(STAMP)
 
@@ -59,8 +76,10 @@ lint: install-test
 	$(BIN)/ruff check replay fusion metrics tests benchmarks examples
 	$(BIN)/mypy
 
-test: install-test lint
-	$(BIN)/python -m pytest -q
+test: install-test
+	@start=$$(date +%s); \
+	$(MAKE) --no-print-directory lint && $(BIN)/python -m pytest -q; rc=$$?; \
+	echo "make test: $$(( $$(date +%s) - start )) s (lint and tests), exit $$rc"; exit $$rc
 
 bench: install-test
 	$(BIN)/python benchmarks/decode.py

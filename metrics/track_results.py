@@ -76,12 +76,13 @@ def camera_of_recording(path: str | Path, *, boxes_frame: str = "lidar",
 def _corners(b: Boxes3D) -> F64:
     """``(N, 8, 3)`` corners in the boxes' frame (z up)."""
     n = b.centers_m.shape[0]
-    sx = np.array([1, 1, -1, -1, 1, 1, -1, -1]) * 0.5
-    sy = np.array([1, -1, -1, 1, 1, -1, -1, 1]) * 0.5
-    sz = np.array([1, 1, 1, 1, -1, -1, -1, -1]) * 0.5
+    sx = np.array([1, 1, -1, -1, 1, 1, -1, -1], dtype=np.float64) * 0.5
+    sy = np.array([1, -1, -1, 1, 1, -1, -1, 1], dtype=np.float64) * 0.5
+    sz = np.array([1, 1, 1, 1, -1, -1, -1, -1], dtype=np.float64) * 0.5
     local = np.stack([sx[None] * b.sizes_m[:, 0:1], sy[None] * b.sizes_m[:, 1:2],
                       sz[None] * b.sizes_m[:, 2:3]], axis=2)
-    c, s = np.cos(b.yaw_rad)[:, None], np.sin(b.yaw_rad)[:, None]
+    yaw_rad: F64 = b.yaw_rad[:, None]
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     x = local[..., 0] * c - local[..., 1] * s
     y = local[..., 0] * s + local[..., 1] * c
     return np.stack([x, y, local[..., 2]], axis=2) + b.centers_m.reshape(n, 1, 3)

@@ -94,14 +94,14 @@ def rotvec_of_matrix(r: F64) -> F64:
 
 
 def _rotvec_of_quat(q: F64) -> F64:
-    x, y, z, w = q
+    x, y, z, w = (float(v) for v in q)
     if w < 0:
         x, y, z, w = -x, -y, -z, -w
     n = math.sqrt(x * x + y * y + z * z)
     if n < 1e-15:
         return np.zeros(3)
     angle = 2.0 * math.atan2(n, w)
-    return np.array([x, y, z]) * (angle / n)
+    return np.array([x, y, z], dtype=np.float64) * (angle / n)
 
 
 def quat_of_matrix(r: F64) -> F64:

@@ -202,14 +202,16 @@ def depth_cloud(world: RigWorld, board: tuple[F64, F64], rng: np.random.Generato
     h, w = DEPTH_SHAPE
     fy = (h / 2) / math.tan(math.radians(DEPTH_FOV_DEG[0] / 2))
     fx = (w / 2) / math.tan(math.radians(DEPTH_FOV_DEG[1] / 2))
-    uu, vv = np.meshgrid(np.arange(w) + 0.5 - w / 2, np.arange(h) + 0.5 - h / 2)
-    rays = np.stack([uu / fx, vv / fy, np.ones_like(uu)], -1)
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64) + 0.5 - w / 2,
+                         np.arange(h, dtype=np.float64) + 0.5 - h / 2)
+    rays: F64 = np.stack([uu / fx, vv / fy, np.ones_like(uu)], -1)
     rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
     rng_m, kind = _cast(m.translation_m, rays @ m.rotation.T, board)
     z = rng_m * rays[..., 2]
     ok = (kind == 1) & (z > 0.3) & (z < 10.0)
     noise = rng.normal(0.0, 1.0, rng_m.shape) * 0.001 * np.where(ok, z * z, 0.0)
-    return rays * np.where(ok, rng_m + noise, np.nan)[..., None]
+    range_m: F64 = np.where(ok, rng_m + noise, np.nan)
+    return rays * range_m[..., None]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
