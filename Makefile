@@ -15,7 +15,7 @@ PIP := $(BIN)/python -m pip install -q --require-hashes
 # (torch==2.13.0+cpu) is not already on the machine.
 PIP_OPTS ?=
 
-.PHONY: install install-test demo test test-fast lint lock bench clean fuzz driving tracking kitti-tracking wheel-check
+.PHONY: install install-test demo test lint lock relock bench clean fuzz driving tracking kitti-tracking wheel-check
 
 # What the product needs (no test tools, no Ray): `make demo` and the CLI.
 $(STAMP): pyproject.toml $(LOCK_PRODUCT) Makefile
@@ -37,16 +37,19 @@ $(TEST_STAMP): $(STAMP) $(LOCK_TEST) $(LOCK_NODEPS)
 	$(PIP) --no-deps -r $(LOCK_NODEPS)
 	touch $(TEST_STAMP)
 
-# Refresh the lock on purpose (newest versions that satisfy pyproject.toml and requirements/*.in),
-# with uv's resolver; then `make test`. Nothing else ever changes the pins.
+# Refresh the lock on purpose: `make lock` takes the newest versions that satisfy pyproject.toml
+# and requirements/*.in (uv's resolver); `make relock` keeps every pin that still fits and only
+# adds or changes what a changed pyproject.toml or requirements/*.in needs. Then `make test`.
+# Nothing else ever changes the pins.
 UV_COMPILE = $(BIN)/uv pip compile --quiet --generate-hashes --python-version 3.11 \
 	--python-platform x86_64-manylinux_2_28 --no-emit-find-links $(LOCK_FIND_LINKS)
 LOCK_FIND_LINKS ?= $(if $(wildcard /opt/wheels),--find-links /opt/wheels)
-lock: install-test
-	$(UV_COMPILE) --upgrade pyproject.toml --extra test --extra ray requirements/pins.in \
+lock: UPGRADE := --upgrade
+lock relock: install-test
+	$(UV_COMPILE) $(UPGRADE) pyproject.toml --extra test --extra ray requirements/pins.in \
 		requirements/tools.in -c requirements/constraints.in -o $(LOCK_TEST)
 	$(UV_COMPILE) pyproject.toml requirements/pins.in -c $(LOCK_TEST) -o $(LOCK_PRODUCT)
-	$(UV_COMPILE) --upgrade --no-deps requirements/nodeps.in -o $(LOCK_NODEPS)
+	$(UV_COMPILE) $(UPGRADE) --no-deps requirements/nodeps.in -o $(LOCK_NODEPS)
 	@echo "make: wrote $(LOCK_TEST), $(LOCK_PRODUCT), $(LOCK_NODEPS); run 'make test' before committing them"
 
 install: $(STAMP)
