@@ -1,6 +1,6 @@
 """``fusion-replay demo``: the indoor field run end to end, through the experiment machinery.
 
-The demo is the shipped experiment ``examples/indoor/demo.toml`` (run by :mod:`metrics.experiment`
+The demo is the shipped experiment ``metrics/shipped/demo.toml`` (run by :mod:`metrics.experiment`
 like any ``compare``) bound to one recording: the shipped test recording, ``--recording PATH``,
 or ``--generate`` (a fresh simulated test-layout run). The networks come from ``fusion/models/``
 (``--retrain`` trains them from the example configs first). It writes into ``--out DIR``
@@ -67,7 +67,9 @@ __all__ = ["DEMO_EXPERIMENT", "DemoResult", "demo", "run_demo"]
 
 F32 = npt.NDArray[np.float32]
 
-DEMO_EXPERIMENT = PROJECT_ROOT / "examples" / "indoor" / "demo.toml"
+DEMO_EXPERIMENT = Path(__file__).resolve().parent / "shipped" / "demo.toml"
+"""The demo's experiment: package data, so an installed wheel runs it outside a checkout (its
+model paths, ``../../fusion/models/``, resolve in both)."""
 TRAIN_CONFIGS = {
     "lidar_sonar.pt": "train_lidar_sonar.toml",
     "lidar_camera_sonar.pt": "train_lidar_camera_sonar.toml",
@@ -155,8 +157,12 @@ def demo_experiment(
 
 
 def _train_models(models_dir: Path, *, progress: bool) -> None:
+    examples = PROJECT_ROOT / "examples" / "indoor"
+    if not examples.is_dir():
+        raise FusionError(f"--retrain needs the training configs of a source checkout ({examples}"
+                          " is not here: an installed package)")  # fmt: skip
     for file, config in TRAIN_CONFIGS.items():
-        spec = load_train_spec(PROJECT_ROOT / "examples" / "indoor" / config)
+        spec = load_train_spec(examples / config)
         train_from_spec(replace(spec, out=models_dir / file), progress=progress)
 
 

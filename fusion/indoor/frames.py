@@ -6,7 +6,9 @@ The indoor recordings as per-scan aligned arrays: :class:`IndoorFrames` and :fun
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -29,9 +31,12 @@ __all__ = [
     "PROJECT_ROOT",
     "SHIPPED_MODELS",
     "SHIPPED_RECORDINGS",
+    "SHIPPED_RUN",
+    "SHIPPED_SHA256",
     "STRATEGIES",
     "IndoorFrames",
     "SonarMountInScan",
+    "cache_dir",
     "default_recording",
     "load_indoor",
 ]
@@ -207,11 +212,63 @@ class IndoorFrames:
         )
 
 
+SHIPPED_SHA256 = {
+    "train": "3af44388a40fdf0c06ae023632915858fe200b0708a23fa02ea9d1984670477b",
+    "test": "688713687673a2902f05bf72722f1bc7af65c9e36378f099861970fc65f030e9",
+}
+"""sha256 of ``recordings/indoor_<layout>.mcap`` (``tests/fusion/test_indoor_shipped.py`` checks
+both against the files and against a fresh simulation)."""
+SHIPPED_RUN = {"duration_s": 15.0, "seed": 0}
+"""How the shipped recordings were simulated (``recordings/README.md``)."""
+
+
+def cache_dir() -> Path:
+    """Where an installed package keeps what it regenerates: ``$FUSION_REPLAY_CACHE``, else
+    ``$XDG_CACHE_HOME/fusion-replay``, else ``~/.cache/fusion-replay``."""
+    if env := os.environ.get("FUSION_REPLAY_CACHE"):
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "fusion-replay"
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def default_recording(layout: str = "test") -> Path:
-    """The shipped recording of a layout (``train`` or ``test``)."""
+    """The shipped recording of a layout (``train`` or ``test``).
+
+    In a source checkout it is ``recordings/indoor_<layout>.mcap``. An installed wheel does not
+    carry ``recordings/``: there the same run is simulated once with the command that made the
+    shipped file (:data:`SHIPPED_RUN`; deterministic, a few seconds) into :func:`cache_dir`, its
+    map beside it, and reused. Its sha256 is compared with the shipped file's
+    (:data:`SHIPPED_SHA256`); a mismatch (another numpy on the user's machine, say) is one
+    warning line, and the run goes on with the regenerated recording."""
     if layout not in ("train", "test"):
         raise FusionError(f"unknown layout {layout!r} (train or test)")
-    return SHIPPED_RECORDINGS / f"indoor_{layout}.mcap"
+    shipped = SHIPPED_RECORDINGS / f"indoor_{layout}.mcap"
+    if shipped.is_file():
+        return shipped
+    cached = cache_dir() / "recordings" / f"indoor_{layout}.mcap"
+    if not (cached.is_file() and cached.with_name(cached.stem + "_map.yaml").is_file()):
+        import sys
+        import warnings
+
+        from replay.simulate.indoor import simulate_indoor
+
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        print(f"fusion-replay: {shipped} is not here (an installed package): simulating the same "
+              f"run into {cached}", file=sys.stderr)  # fmt: skip
+        simulate_indoor(layout=layout, duration_s=SHIPPED_RUN["duration_s"],
+                        seed=int(SHIPPED_RUN["seed"]), out=cached, overwrite=True)  # fmt: skip
+        if _sha256(cached) != SHIPPED_SHA256[layout]:
+            warnings.warn(f"{cached} differs from the shipped indoor_{layout}.mcap (sha256): "
+                          "figures may differ from the README's", stacklevel=2)  # fmt: skip
+    return cached
 
 
 def _yaw(rotation_xyzw: tuple[float, float, float, float]) -> float:
