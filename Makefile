@@ -87,6 +87,23 @@ test: install-test
 bench: install-test
 	$(BIN)/python benchmarks/decode.py
 
+# The product as users install tools: a wheel built from this tree, installed (not editable) into
+# a fresh venv from the product lock, and `fusion-replay demo` run from a folder outside the tree
+# (the demo's recording is then regenerated into a cache: fusion.indoor.default_recording).
+wheel-check: install
+	@set -e; tmp=$$(mktemp -d); trap 'rm -rf "$$tmp"' EXIT; start=$$(date +%s); \
+	echo "make wheel-check: building the wheel and installing it into $$tmp/venv"; \
+	$(BIN)/python -m pip wheel -q --no-deps --no-build-isolation . -w "$$tmp/dist"; \
+	rm -rf build; \
+	$(PYTHON) -m venv "$$tmp/venv"; \
+	"$$tmp/venv/bin/python" -m pip install -q --require-hashes $(PIP_OPTS) -r $(LOCK_PRODUCT); \
+	"$$tmp/venv/bin/python" -m pip install -q --no-deps "$$tmp"/dist/*.whl; \
+	cd "$$tmp" && FUSION_REPLAY_CACHE="$$tmp/cache" venv/bin/fusion-replay demo --out demo; \
+	for f in demo.rrd metrics.json table.md fused.mcap; do test -s "demo/$$f"; done; \
+	venv/bin/python -c "import json, sys; m = json.load(open('demo/metrics.json')); \
+	sys.exit(0 if m['strategies']['lidar_camera_sonar']['rmse_m'] < m['strategies']['lidar']['rmse_m'] else 1)"; \
+	echo "make wheel-check: the installed wheel ran the demo outside the tree in $$(( $$(date +%s) - start )) s"
+
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
 
