@@ -45,6 +45,14 @@ def headless_viewer() -> Iterator[Any]:
     exe = Path(sys.executable).with_name("rerun")
     if not exe.exists():
         pytest.skip("no rerun viewer beside this Python")
+    # Without a Vulkan driver (Mesa's lavapipe is enough: mesa-vulkan-drivers) the viewer falls
+    # back to software GL, which starts but cannot get a render context headless and panics on
+    # the first frame: that says nothing about the recordings, so skip before spawning.
+    icd_dirs = [Path(d) / "vulkan" / "icd.d" for d in ("/usr/share", "/etc", "/usr/local/share")]
+    if not os.environ.get("VK_ICD_FILENAMES") and not any(
+            any(d.glob("*.json")) for d in icd_dirs if d.is_dir()):
+        pytest.skip("no Vulkan driver (apt-get install mesa-vulkan-drivers): the viewer cannot "
+                    "render headless")
     # The viewer keeps layouts and time cursors per application and recording in its data
     # folder: a fresh one per test, so that nothing from earlier sessions shows up.
     home = tempfile.mkdtemp(prefix="rerun-viewer-")
