@@ -17,6 +17,15 @@ Example (paths are relative to the file)::
     clock = "header"                # header | log
     offset_ms = 0                   # latency correction added to the chosen clock
 
+    [inputs.dets]                   # a stream whose messages become boxes or tracks through a
+    topic = "/detections"           # field mapping (replay.field_map; docs/field_runs.md); a
+    boxes = "objects_vector"        # type with a shipped mapping needs only the topic
+    x = "roi.x_offset"
+    y = "roi.y_offset"
+    w = "roi.width"
+    h = "roi.height"
+    label = "object.object_name"
+
     [streams.sonar]
     topic = "/sonar/left"
     every = true                    # hand modules every message since the previous frame
@@ -116,6 +125,11 @@ class PipelineConfig:
     outputs: OutputsConfig = field(default_factory=OutputsConfig)
     calibration_transforms: tuple[StaticTransform, ...] = ()
     """From ``[tf] calibration``: fed after the recording's static TF, so they win."""
+    field_maps: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    """Stream name → its field mapping table (``[inputs.NAME]`` or ``streams.NAME.map``);
+    resolved against the recording's message type by the runner (:mod:`replay.field_map`)."""
+    msg_paths: tuple[Path, ...] = ()
+    """``[pipeline] msg_path``: folders of .msg/.idl definitions for types a recording lacks."""
 
     def stream(self, name: str) -> StreamSpec:
         for spec in (*self.streams, *self.every_streams):
@@ -333,15 +347,35 @@ def pipeline_from_dict(
     recordings = tuple((base / r).resolve() if not Path(r).is_absolute() else Path(r)
                        for r in recs)
     driver = pipe.get("driver", str)
+    msg_path = pipe.get("msg_path", (str, list), [])
+    msg_items = [msg_path] if isinstance(msg_path, str) else msg_path
+    if not all(isinstance(m, str) and m for m in msg_items):
+        raise ConfigError(source, pipe.key("msg_path"), "must be a folder or an array of folders")
+    msg_paths = tuple((base / m).resolve() for m in msg_items)
     pipe.finish()
 
     policy, window_ns = _policy(top.table("sync"))
 
-    streams_table = top.table("streams", required=True)
+    streams_doc = dict(top.get("streams", dict, {}))
+    field_maps: dict[str, Mapping[str, Any]] = {}
+    for iname, item in top.table("inputs").doc.items():
+        it = _Table(source, f"inputs.{iname}", item)
+        if iname in streams_doc:
+            raise ConfigError(source, it.path, f"{iname!r} is already a stream name")
+        streams_doc[iname] = {"topic": it.get("topic", str), "map": {
+            k: v for k, v in item.items() if k not in ("topic", "clock", "offset_ms")},
+            **{k: item[k] for k in ("clock", "offset_ms") if k in item}}
+    if not streams_doc:
+        raise ConfigError(source, "streams", "is required")
+    streams_table = _Table(source, "streams", streams_doc)
     streams: list[StreamSpec] = []
     every_streams: list[StreamSpec] = []
     for sname in streams_table.doc:
         st = streams_table.table(sname)
+        where = f"inputs.{sname}" if sname not in doc.get("streams", {}) else st.path
+        mapping = st.get("map", dict, None)
+        if mapping is not None:
+            field_maps[sname] = _field_map_table(source, where, mapping)
         clock = st.get("clock", str, "header")
         if clock not in ("header", "log"):
             raise ConfigError(source, st.key("clock"),
@@ -349,7 +383,11 @@ def pipeline_from_dict(
         offset = st.get("offset_ms", (int, float), 0.0)
         spec = StreamSpec(name=sname, topic=st.get("topic", str), clock=clock,
                           offset_ns=round(offset * MS))
-        (every_streams if st.get("every", bool, False) else streams).append(spec)
+        every = st.get("every", bool, False)
+        if every and mapping is not None:
+            raise ConfigError(source, st.key("every"), "a mapped stream is synchronised (one "
+                                                        "message per frame)")
+        (every_streams if every else streams).append(spec)
         st.finish()
     if not streams:
         raise ConfigError(source, "streams", "needs at least one synchronised stream")
@@ -404,15 +442,34 @@ def pipeline_from_dict(
         log_raw=outs.get("log_raw", bool, True),
     )
     outs.finish()
-    top.finish(("pipeline", "sync", "streams", "tf", "modules", "ground_truth", "outputs"))
+    top.finish(("pipeline", "sync", "streams", "inputs", "tf", "modules", "ground_truth",
+                "outputs"))
     return PipelineConfig(
         source=source, name=name, recordings=recordings, streams=tuple(streams),
         every_streams=tuple(every_streams), driver=driver,
         policy=policy, window_ns=window_ns, tf_topics=tuple(str(t) for t in tf_topics),
         tf_lookahead_ns=tf_lookahead_ns,
         static_transforms=statics, modules=tuple(modules), ground_truth=ground_truth,
-        outputs=outputs, calibration_transforms=calibrated,
+        outputs=outputs, calibration_transforms=calibrated, field_maps=field_maps,
+        msg_paths=msg_paths,
     )
+
+
+def _field_map_table(source: str, where: str, table: Mapping[str, Any]) -> Mapping[str, Any]:
+    """A stream's mapping table, checked as far as it can be without the recording: the keys,
+    and the whole mapping when it gives its boxes (or its type has a shipped mapping)."""
+    from replay.field_map import FieldMapError, field_map_from_table, shipped_for
+
+    full = {**(shipped_for(str(table.get("type", ""))) or {}), **table}
+    try:
+        if set(full) & {"x", "x1", "center", "min"}:
+            field_map_from_table(full, where=where)
+        else:
+            field_map_from_table({**full, "x": "x", "y": "y", "w": "w", "h": "h"}, where=where)
+    except FieldMapError as err:
+        key, _, reason = str(err).partition(": ")
+        raise ConfigError(source, key, reason) from None
+    return {"__where__": f"{source}: {where}", **table}
 
 
 def load_pipeline(path: Path | str) -> PipelineConfig:

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 from replay import registry
 from replay.config import PipelineConfig
 from replay.errors import FusionReplayError, ReplayError
+from replay.field_map import FieldMap, FieldMapError, field_map_from_table, shipped_for
 from replay.module import Module, ModuleFrame
 from replay.progress import show_bar
 from replay.sources import Message, Recording, open_recording
@@ -43,13 +44,35 @@ if TYPE_CHECKING:
     from replay.products import Product
     from replay.rerun_sink import RerunSink
 
-__all__ = ["FrameResult", "RunSummary", "Runner"]
+__all__ = ["FrameResult", "RunSummary", "Runner", "resolve_field_map"]
+
+
+def resolve_field_map(recording: Recording, config: PipelineConfig, name: str) -> FieldMap:
+    """The stream ``name``'s mapping for the message type its topic holds (a shipped mapping
+    of that type under the keys given), every path checked against the type's definition."""
+    table = dict(config.field_maps[name])
+    where = str(table.pop("__where__", f"{config.source}: inputs.{name}"))
+    topic = config.stream(name).topic
+    msgtype, store = recording.typestore(topic)
+    full = {**(shipped_for(str(table.get("type") or msgtype)) or {}), **table}
+    if not set(full) & {"x", "x1", "center", "min"}:
+        from replay.field_map import shipped_types
+
+        raise FieldMapError(
+            f"{where}: no mapping for {msgtype} on {topic} (shipped for: "
+            f"{', '.join(shipped_types())}); give boxes, x, y, w, h, ... "
+            f"(fusion-replay echo --fields {msgtype} lists its fields)")
+    fmap = field_map_from_table(full, where=where, msgtype=msgtype)
+    if store is not None:
+        fmap.check(store, msgtype)
+    return fmap
 
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class FrameResult:
-    """One frame and what every module made of it (keys ``<module>.<output>``)."""
+    """One frame and what every module made of it (keys ``<module>.<output>``), and each mapped
+    stream's boxes or tracks under the stream's name (:mod:`replay.field_map`)."""
 
     index: int
     stamp_ns: int
@@ -103,11 +126,14 @@ class Runner:
     ) -> None:
         self.config = config
         self._own_recording = recording is None
-        self.recording = recording or open_recording(list(config.recordings), salvage=salvage)
+        self.recording = recording or open_recording(list(config.recordings), salvage=salvage,
+                                                      msg_paths=config.msg_paths)
         try:
             for spec in (*config.streams, *config.every_streams):
                 self.recording.topic(spec.topic)
             self._stream_names = {s.name for s in config.streams}
+            self._field_maps = {name: resolve_field_map(self.recording, config, name)
+                                for name in config.field_maps}
             self._every_names = {s.name for s in config.every_streams}
             given = dict(modules or {})
             self.modules: dict[str, Module] = {
@@ -271,12 +297,19 @@ class Runner:
     def _process(self, frame: Frame) -> FrameResult:
         self._feed_tf(frame.stamp_ns + self.config.tf_lookahead_ns)
         every = self._collect(frame.stamp_ns) if self._every else {}
+        mapped: dict[str, Product] = {}
+        for name, fmap in self._field_maps.items():
+            msg = frame.messages.get(name)
+            if msg is not None:
+                mapped[name] = fmap.apply(msg.data, stamp_ns=msg.stamp_ns)
         products: dict[str, Product] = {}
         for cfg in self.config.modules:
             inputs: dict[str, Any] = {}
             for logical, bound in cfg.inputs.items():
                 value: Any
-                if bound in self._stream_names:
+                if bound in mapped:
+                    value = mapped[bound]
+                elif bound in self._stream_names:
                     value = frame.messages.get(bound)
                 elif bound in self._every_names:
                     value = every[bound]
@@ -298,8 +331,11 @@ class Runner:
         self._products.update(products.keys())
         if self.sink is not None:
             self._log(frame, products, every)
+            for name, product in mapped.items():
+                self.sink.log_product(f"inputs/{name}", product, frame_index=frame.index,
+                                      stamp_ns=frame.stamp_ns)
         return FrameResult(index=frame.index, stamp_ns=frame.stamp_ns, frame=frame,
-                           products=products, tf=self.tf)
+                           products={**products, **mapped}, tf=self.tf)
 
     def _log(
         self, frame: Frame, products: Mapping[str, Product],

@@ -12,11 +12,13 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 from replay.errors import RecordingError, brief
 from replay.sources.base import Channel
+from replay.sources.msg_path import store_with
 from replay.sources.ros1_backend import normalize_ros1_type
 from replay.sources.typestores import VISION_MSGS_ROS2, ros1_typestore, ros2_typestore
 from replay.sources.views import HOT_TYPES, LAZY_TYPES, Buffer, parser_for
@@ -137,11 +139,20 @@ def _types_from_schema(channel: Channel) -> dict[str, Any]:
 class DecoderFactory:
     """Builds (and caches) the decoder of every channel of one file."""
 
-    def __init__(self, path: str, *, distro: str | None = None) -> None:
+    def __init__(self, path: str, *, distro: str | None = None,
+                 msg_paths: tuple[Path, ...] = ()) -> None:
         self.path = path
         self.distro = distro
+        self.msg_paths = msg_paths
+        """Folders of the user's .msg/.idl definitions (:mod:`replay.sources.msg_path`)."""
         self._store: Typestore | None = None
         self._cache: dict[int, ChannelDecoder] = {}
+        self._stores: dict[int, Typestore] = {}
+
+    def store_of(self, channel: Channel) -> Typestore | None:
+        """The type store the channel's messages decode with (``None``: not a ROS encoding)."""
+        self.for_channel(channel)
+        return self._stores.get(channel.id)
 
     def for_channel(self, channel: Channel) -> ChannelDecoder:
         """The channel's decoder; a schema that cannot be used raises :class:`RecordingError`
@@ -237,7 +248,8 @@ class DecoderFactory:
         from rosbags.typesys import TypesysError
 
         msgtype = normalize_ros1_type(channel.msgtype) if ros1 else channel.msgtype
-        fallback = _distro_store(self.distro, ros1)
+        fallback = (store_with(ros1, self.distro, self.msg_paths) if self.msg_paths
+                    else _distro_store(self.distro, ros1))
         store: Typestore | None = None
         if channel.schema:
             try:
@@ -252,10 +264,12 @@ class DecoderFactory:
             if msgtype not in fallback.fielddefs:
                 raise RecordingError(
                     self.path,
-                    f"topic {channel.topic}: missing schema for {msgtype} (the recording "
-                    "stores none and it is not a standard ROS type)",
+                    f"topic {channel.topic}: missing definition of {msgtype} (the recording "
+                    "stores none and it is not a standard ROS type; give its .msg/.idl "
+                    "folder with --msg-path DIR)",
                 )
             store = fallback
+        self._stores[channel.id] = store
         fielddefs = store.fielddefs
         has_header = _stamped_header(fielddefs, msgtype)
         stamp = _header_stamp if has_header else None

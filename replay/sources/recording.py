@@ -8,7 +8,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from operator import itemgetter
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from replay.errors import RecordingError, TopicNotFoundError, brief
 from replay.sources.base import (
@@ -25,6 +25,7 @@ from replay.sources.decode import ChannelDecoder, DecoderFactory
 from replay.sources.files import file_size, open_binary, os_reason, read_head
 from replay.sources.mcap_backend import MAGIC as MCAP_MAGIC
 from replay.sources.mcap_backend import McapBackend
+from replay.sources.msg_path import active_msg_paths
 from replay.sources.posefile import describe_pose_file
 from replay.sources.ros1_backend import ROS1_MAGIC, Ros1Backend
 from replay.sources.ros2_backend import (
@@ -34,6 +35,9 @@ from replay.sources.ros2_backend import (
     make_tempdir,
     storage_files,
 )
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 __all__ = ["Recording", "open_recording"]
 
@@ -118,8 +122,11 @@ def _backends_for(
 class Recording:
     """One or more recordings opened together as one timeline (log-time order)."""
 
-    def __init__(self, paths: Sequence[Path], *, salvage: bool = False) -> None:
+    def __init__(self, paths: Sequence[Path], *, salvage: bool = False,
+                 msg_paths: Sequence[Path] = ()) -> None:
         self.paths = tuple(paths)
+        self.msg_paths = active_msg_paths(tuple(msg_paths))
+        """Folders of .msg/.idl definitions in force (``--msg-path``, ``msg_paths=``)."""
         self.salvaging = salvage
         """Opened with ``salvage=True`` (damaged messages are skipped and counted)."""
         self._tmp: list[Path] = []
@@ -131,7 +138,8 @@ class Recording:
                 for backend, distro in _backends_for(path, salvage=salvage, tmp=self._tmp,
                                                      notes=self._notes):
                     self._backends.append(backend)
-                    self._decoders.append(DecoderFactory(backend.path, distro=distro))
+                    self._decoders.append(DecoderFactory(backend.path, distro=distro,
+                                                        msg_paths=self.msg_paths))
         except BaseException:
             self.close()
             raise
@@ -285,6 +293,16 @@ class Recording:
                     return factory.safe(factory.for_channel(ch))
         raise TopicNotFoundError(self._label, topic, list(self._by_name))
 
+    def typestore(self, topic: str) -> tuple[str, Typestore | None]:
+        """The topic's message type (ROS2 spelling for ROS types) and the type store its
+        messages decode with (``None`` for JSON and protobuf channels)."""
+        self.topic(topic)
+        for backend, factory in zip(self._backends, self._decoders, strict=True):
+            for ch in backend.channels:
+                if ch.topic == topic:
+                    return factory.for_channel(ch).msgtype, factory.store_of(ch)
+        raise TopicNotFoundError(self._label, topic, list(self._by_name))
+
     def close(self) -> None:
         for backend in self._backends:
             backend.close()
@@ -352,15 +370,17 @@ def _skipped(report: SalvageReport, payload: bytes | memoryview, err: RecordingE
 
 
 
-def open_recording(paths: PathLike | Sequence[PathLike], *, salvage: bool = False) -> Recording:
+def open_recording(paths: PathLike | Sequence[PathLike], *, salvage: bool = False,
+                   msg_paths: Sequence[Path] = ()) -> Recording:
     """Open one recording, or several as one timeline; detects the format of each.
 
     ``paths``: a ROS1 ``.bag``, a ROS2 bag directory (or its ``metadata.yaml``, or one ``.db3`` /
     ``.mcap`` storage file), a bare ``.mcap`` of any profile, or a list of these. With
     ``salvage=True`` damaged files are read as far as they are intact; see
-    :attr:`Recording.salvage_reports`.
+    :attr:`Recording.salvage_reports`. ``msg_paths``: folders of .msg/.idl definitions for
+    types the files do not embed (:mod:`replay.sources.msg_path`; ``--msg-path`` adds to them).
     """
     items = [Path(paths)] if isinstance(paths, str | os.PathLike) else [Path(p) for p in paths]
     if not items:
         raise RecordingError("<none>", "no recording given")
-    return Recording(items, salvage=salvage)
+    return Recording(items, salvage=salvage, msg_paths=msg_paths)
