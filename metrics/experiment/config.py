@@ -290,7 +290,8 @@ def _strategy_pipeline(source: str, base: Path, name: str, doc: dict[str, Any],
         pdoc = _resolve_paths(pdoc, path.resolve().parent)
     else:
         pdoc = _resolve_paths({
-            "pipeline": {"driver": shared["driver"]},
+            "pipeline": {"driver": shared["driver"],
+                         **({"msg_path": shared["msg_path"]} if "msg_path" in shared else {})},
             "sync": copy.deepcopy(shared.get("sync", {})),
             "streams": copy.deepcopy(shared["streams"]),
             "tf": copy.deepcopy(shared.get("tf", {})),
@@ -366,10 +367,26 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
                               "resamples must be ≥ 1 and 0 < confidence < 1")
 
     shared = _table(source, "pipeline", top.get("pipeline", {}))
-    _check_keys(source, "pipeline", shared, ("driver", "sync", "streams", "tf"))
-    if "driver" not in shared or "streams" not in shared:
-        raise ExperimentError(source, "pipeline", "needs driver and streams")
+    _check_keys(source, "pipeline", shared, ("driver", "sync", "streams", "inputs", "tf",
+                                            "msg_path"))
     shared = copy.deepcopy(shared)
+    inputs = _table(source, "pipeline.inputs", shared.pop("inputs", {}))
+    for iname, idoc in inputs.items():  # mapped streams (replay.field_map)
+        itab = _table(source, f"pipeline.inputs.{iname}", idoc)
+        if iname in shared.get("streams", {}):
+            raise ExperimentError(source, f"pipeline.inputs.{iname}", "is already a stream name")
+        shared.setdefault("streams", {})[iname] = {
+            **{k: itab[k] for k in ("topic", "clock", "offset_ms") if k in itab},
+            "map": {k: v for k, v in itab.items() if k not in ("topic", "clock", "offset_ms")}}
+    msg_path = shared.pop("msg_path", None)
+    if msg_path is not None:
+        items = [msg_path] if isinstance(msg_path, str) else msg_path
+        if not isinstance(items, list) or not all(isinstance(m, str) and m for m in items):
+            raise ExperimentError(source, "pipeline.msg_path", "must be a folder or an array "
+                                                               "of folders")
+        shared["msg_path"] = [str((base / m).resolve()) for m in items]
+    if "driver" not in shared or "streams" not in shared:
+        raise ExperimentError(source, "pipeline", "needs driver and streams (or inputs)")
     gt = _table(source, "ground_truth", top.get("ground_truth", {}))
     for gname, topic in gt.items():
         if not isinstance(topic, str):

@@ -435,6 +435,7 @@ class TrackingData(IndexData):
         pool.payload[(owner, sequence)] = seqs
         counts = frames_df.filter(pl.col("metric") == metric).pivot(
             on="key", index="frame", values="value").sort("frame")
+        counts = counts.filter(pl.col("n_gt").is_not_null())  # frames without truth: unscored
         n_gt = counts["n_gt"].to_numpy().astype(np.float64)
         n_pred = counts["n_pred"].to_numpy().astype(np.float64)
         values = np.stack([np.arange(n, dtype=np.float64), n_gt, n_pred], axis=1)

@@ -29,6 +29,7 @@ KINDS: Mapping[str, str] = {
     "distance": "metrics.experiment.kinds.distance",
     "evidence": "metrics.experiment.kinds.evidence",
     "mot3d": "metrics.experiment.kinds.mot3d",
+    "track_stats": "metrics.experiment.kinds.track_stats",
 }
 METRIC_KINDS = tuple(KINDS)
 
