@@ -11,6 +11,7 @@ import importlib
 import os
 import sys
 import warnings
+from pathlib import Path
 from typing import Any
 
 import click
@@ -80,12 +81,20 @@ def _missing(name: str, help_text: str) -> click.Command:
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
+@click.option("--msg-path", "msg_paths", multiple=True, metavar="DIR",
+              type=click.Path(path_type=Path, file_okay=False),
+              help="A folder of .msg/.idl definitions for message types a recording does not "
+              "embed (ROS2 .db3 bags, custom types); repeatable, before the command.")
 @click.version_option(package_name="fusion-replay")
 @click.pass_context
-def cli(ctx: click.Context, debug: bool) -> None:
+def cli(ctx: click.Context, debug: bool, msg_paths: tuple[Path, ...]) -> None:
     """Replay recorded field runs through multi-sensor fusion strategies."""
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
+    if msg_paths:
+        from replay.sources.msg_path import set_msg_paths
+
+        set_msg_paths(msg_paths)
 
 
 def _click_error(err: click.ClickException, args: list[str]) -> str:
@@ -108,9 +117,31 @@ def _show_warning(
     click.echo(f"{WARNING_PREFIX}{one_line(str(message))}", err=True)
 
 
+def _msg_paths_first(args: list[str]) -> list[str]:
+    """``--msg-path DIR`` anywhere on the line moved before the command (a group option)."""
+    front: list[str] = []
+    rest: list[str] = []
+    i = 0
+    while i < len(args):
+        a = args[i]
+        if a == "--":
+            rest.extend(args[i:])
+            break
+        if a == "--msg-path" and i + 1 < len(args):
+            front.extend(args[i:i + 2])
+            i += 2
+            continue
+        if a.startswith("--msg-path="):
+            front.append(a)
+        else:
+            rest.append(a)
+        i += 1
+    return [*front, *rest]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
-    args = sys.argv[1:] if argv is None else argv
+    args = _msg_paths_first(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     progress.enable()
     previous = warnings.showwarning

@@ -46,10 +46,18 @@ def _selection(rec: Recording, topics: Sequence[str], exclude: Sequence[str]) ->
 
 
 @click.command()
-@_paths
+@click.argument("paths", nargs=-1, type=click.Path(path_type=Path))
 @_topics
 @_start
 @_end
+@click.option("--fields", "fields_of", default=None, metavar="TYPE|TOPIC",
+              help="List the field paths of a message type (or of a topic's type) instead, "
+              "to write a detection mapping with (docs/field_runs.md); no recording needed "
+              "for built-in types and --msg-path ones.")
+@click.option("--map", "map_options", multiple=True, metavar="KEY=PATH",
+              help="Print the --topic's messages as the boxes a field mapping makes (its type's "
+              "shipped mapping, these keys over it; repeatable: --map boxes=objects ...; "
+              "--map shipped: the shipped mapping alone).")
 @click.option("--json", "as_json", is_flag=True,
               help="One JSON object per message and line (topic, msgtype, log_time_ns, "
               "stamp_ns, data); byte arrays in base64.")
@@ -57,8 +65,27 @@ def _selection(rec: Recording, topics: Sequence[str], exclude: Sequence[str]) ->
 @click.option("--full", is_flag=True, help="Print long arrays whole (text output).")
 @_salvage
 def echo(paths: Sequence[Path], topics: Sequence[str], start: str | None, end: str | None,
-         as_json: bool, limit: int | None, full: bool, salvage: bool) -> None:
+         fields_of: str | None, map_options: Sequence[str], as_json: bool, limit: int | None,
+         full: bool, salvage: bool) -> None:
     """Print messages (like rostopic/ros2 topic echo), in log-time order."""
+    from replay import field_cli
+
+    if fields_of is not None:
+        if not paths:
+            click.echo("\n".join(field_cli.field_lines(fields_of, None)))
+            return
+        with open_recording(list(paths), salvage=salvage) as rec:
+            click.echo("\n".join(field_cli.field_lines(fields_of, rec)))
+        return
+    if not paths:
+        raise click.UsageError("Missing argument 'PATHS...'")
+    if map_options:
+        if len(topics) != 1:
+            raise click.UsageError("--map needs exactly one --topic")
+        with open_recording(list(paths), salvage=salvage) as rec:
+            for line in field_cli.mapped_lines(rec, topics[0], map_options, limit):
+                click.echo(line)
+        return
     with open_recording(list(paths), salvage=salvage) as rec:
         wanted = _selection(rec, topics, ())
         messages = rec.messages(topics=wanted, start=_parse_time(start, rec),

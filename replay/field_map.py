@@ -66,6 +66,9 @@ KEYS_3D = ("center", "size", "x", "y", "z", "l", "w", "h", "min", "max", "orient
 BOX_KEYS = tuple(dict.fromkeys((*KEYS_2D, *KEYS_3D, *COMMON_KEYS)))
 """Every per-object key a mapping may give."""
 TABLE_KEYS = ("kind", "boxes", "anchor", "label_names", "frame_id", "stamp", "tracks")
+BASE, NAME, ARRAY = 1, 2, 3
+"""rosbags' node types (``Nodetype``): a base value, a named message, a fixed array (4: a
+sequence)."""
 _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(-?\d+)\])?$")
 
 
@@ -172,9 +175,7 @@ def _norm(msgtype: str) -> str:
 def type_fields(store: Typestore, msgtype: str, *, max_depth: int = 8) -> list[tuple[str, str]]:
     """Every field path of ``msgtype`` and its type (``[]`` after an array's name: the path into
     one element, as a mapping writes it relative to ``boxes``)."""
-    from rosbags.typesys.base import Nodetype
-
-    defs = store.fielddefs
+    defs: Mapping[str, Any] = store.fielddefs
     name = _norm(msgtype)
     if name not in defs:
         raise FieldMapError(f"unknown message type {msgtype!r} (not in the recording's or the "
@@ -184,16 +185,16 @@ def type_fields(store: Typestore, msgtype: str, *, max_depth: int = 8) -> list[t
     def visit(typ: str, prefix: str, depth: int) -> None:
         for fname, (node, spec) in defs[typ][1]:
             path = f"{prefix}{fname}"
-            if node == Nodetype.BASE:
+            if node == BASE:
                 out.append((path, str(spec[0])))
-            elif node == Nodetype.NAME:
+            elif node == NAME:
                 out.append((path, str(spec)))
                 if depth < max_depth:
                     visit(str(spec), path + ".", depth + 1)
             else:
                 (sub_node, sub_spec), length = spec
-                count = f"[{length}]" if node == Nodetype.ARRAY else "[]"
-                if sub_node == Nodetype.BASE:
+                count = f"[{length}]" if node == ARRAY else "[]"
+                if sub_node == BASE:
                     out.append((path + count, str(sub_spec[0])))
                 else:
                     out.append((path + count, str(sub_spec)))
@@ -208,9 +209,7 @@ def _check_type_path(store: Typestore, msgtype: str, path: str, where: str,
                      *, start_list: bool = False) -> tuple[str, bool]:
     """Walk ``path`` through the type's definitions: the type reached and whether it is an
     array; a name not found is one line with the path and that type's fields."""
-    from rosbags.typesys.base import Nodetype
-
-    defs = store.fielddefs
+    defs: Mapping[str, Any] = store.fielddefs
     typ, is_list = _norm(msgtype), start_list
     for step in _parse(path, where):
         if typ not in defs:
@@ -222,13 +221,13 @@ def _check_type_path(store: Typestore, msgtype: str, path: str, where: str,
                 f"{where}: field path {path!r}: {typ} has no field {step.name!r} "
                 f"(fields: {', '.join(entries) or 'none'})")
         node, spec = entries[step.name]
-        if node == Nodetype.BASE:
+        if node == BASE:
             typ, is_list = str(spec[0]), False
-        elif node == Nodetype.NAME:
+        elif node == NAME:
             typ, is_list = str(spec), False
         else:
             (sub_node, sub_spec), _len = spec
-            typ = str(sub_spec[0]) if sub_node == Nodetype.BASE else str(sub_spec)
+            typ = str(sub_spec[0]) if sub_node == BASE else str(sub_spec)
             is_list = step.index is None
     return typ, is_list
 

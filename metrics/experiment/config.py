@@ -375,9 +375,10 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
         itab = _table(source, f"pipeline.inputs.{iname}", idoc)
         if iname in shared.get("streams", {}):
             raise ExperimentError(source, f"pipeline.inputs.{iname}", "is already a stream name")
-        shared.setdefault("streams", {})[iname] = {
+        mapped: dict[str, Any] = {
             **{k: itab[k] for k in ("topic", "clock", "offset_ms") if k in itab},
             "map": {k: v for k, v in itab.items() if k not in ("topic", "clock", "offset_ms")}}
+        shared.setdefault("streams", {})[iname] = mapped
     msg_path = shared.pop("msg_path", None)
     if msg_path is not None:
         items = [msg_path] if isinstance(msg_path, str) else msg_path
