@@ -264,7 +264,7 @@ class DecoderFactory:
             if msgtype not in fallback.fielddefs:
                 raise RecordingError(
                     self.path,
-                    f"topic {channel.topic}: missing definition of {msgtype} (the recording "
+                    f"topic {channel.topic}: missing schema for {msgtype} (the recording "
                     "stores none and it is not a standard ROS type; give its .msg/.idl "
                     "folder with --msg-path DIR)",
                 )
