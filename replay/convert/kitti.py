@@ -425,8 +425,8 @@ def kitti_tracking_to_mcap(*, labels_path: Path, detections_paths: Sequence[Path
 def kitti(root: Path | None, out_path: Path, frames: str | None, sequence: str | None,
           detections_paths: tuple[Path, ...], classes: tuple[str, ...], raw_image: bool,
           overwrite: bool, labels_path: Path | None) -> None:
-    """Convert a KITTI training/ folder (object frames or a tracking sequence) into an MCAP
-    recording with the driving topics."""
+    """Convert a KITTI training/ folder (object frames or a tracking sequence) or a raw drive
+    folder (2011_09_26_drive_NNNN_sync/) into an MCAP recording with the driving topics."""
     if labels_path is not None:
         if root is not None:
             raise click.UsageError("give ROOT or --labels, not both")
@@ -435,6 +435,11 @@ def kitti(root: Path | None, out_path: Path, frames: str | None, sequence: str |
         root, sequence = labels_path.parent.parent, labels_path.stem
     if root is None:
         raise click.UsageError("missing ROOT (a KITTI training/ folder)")
+    from replay.convert.kitti_raw import is_raw_drive, raw_command
+
+    if is_raw_drive(root):  # a raw drive folder (replay/convert/kitti_raw.py)
+        raw_command(root, out_path, overwrite=overwrite, frames=frames)
+        return
     s = kitti_to_mcap(root=root, out_path=out_path,
                       frames=None if frames is None else [f.strip() for f in frames.split(",")],
                       sequence=sequence, detections_paths=detections_paths, classes=classes,
