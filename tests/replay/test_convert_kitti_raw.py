@@ -2,6 +2,7 @@
 formats (the raw devkit's readme: 10-digit frame files, ``timestamps.txt`` with nanoseconds,
 30-value OXTS lines, float32 x, y, z, r Velodyne scans, calib_*.txt one level up)."""
 
+# ruff: noqa: E501  (the calibration files keep their published lines whole)
 from __future__ import annotations
 
 import math
@@ -186,7 +187,7 @@ def test_drive_converts_with_stamps_calibration_and_oxts(tmp_path: Path) -> None
 def test_missing_stamps_and_oxts_warn_once(tmp_path: Path) -> None:
     drive = make_drive(tmp_path / "k", velodyne_stamps=False, oxts=False, cameras=("image_02",))
     out = tmp_path / "o.mcap"
-    with pytest.warns(UserWarning) as caught:
+    with pytest.warns(UserWarning, match="10 Hz") as caught:
         s = kitti_raw_to_mcap(drive=drive, out_path=out)
     assert len(caught) == 1
     text = str(caught[0].message)

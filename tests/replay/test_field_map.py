@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from types import SimpleNamespace as NS
+from types import SimpleNamespace as Obj
 from typing import Any
 
 import numpy as np
@@ -138,20 +138,20 @@ def test_echo_fields_of_a_builtin_type(capsys: pytest.CaptureFixture[str]) -> No
 
 
 def _autoware_object(uuid: list[int], label: int, p: float, xyz: tuple[float, float, float],
-                     yaw: float) -> NS:
-    q = NS(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
-    pose = NS(position=NS(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=q)
-    return NS(object_id=NS(uuid=uuid), existence_probability=0.9,
-              classification=[NS(label=label, probability=p)],
-              kinematics=NS(pose_with_covariance=NS(pose=pose, covariance=[0.0] * 36)),
-              shape=NS(type=0, dimensions=NS(x=4.5, y=1.8, z=1.5)))
+                     yaw: float) -> Obj:
+    q = Obj(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+    pose = Obj(position=Obj(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=q)
+    return Obj(object_id=Obj(uuid=uuid), existence_probability=0.9,
+              classification=[Obj(label=label, probability=p)],
+              kinematics=Obj(pose_with_covariance=Obj(pose=pose, covariance=[0.0] * 36)),
+              shape=Obj(type=0, dimensions=Obj(x=4.5, y=1.8, z=1.5)))
 
 
 def test_shipped_autoware_tracked_objects() -> None:
     table = shipped_for("autoware_perception_msgs/msg/TrackedObjects")
     assert table is not None
     fmap = field_map_from_table(table, where="t")
-    msg = NS(header=NS(stamp=NS(sec=10, nanosec=5), frame_id="map"), objects=[
+    msg = Obj(header=Obj(stamp=Obj(sec=10, nanosec=5), frame_id="map"), objects=[
         _autoware_object(list(range(16)), 1, 0.8, (10.0, 2.0, 0.5), 0.3),
         _autoware_object([255] * 16, 7, 0.6, (-3.0, 1.0, 0.9), -1.0)])
     tracks = fmap.apply(msg)
@@ -166,10 +166,10 @@ def test_shipped_autoware_tracked_objects() -> None:
 
 def test_shipped_derived_object_array() -> None:
     fmap = field_map_from_table(shipped_for("derived_object_msgs/ObjectArray") or {}, where="t")
-    obj = NS(id=42, pose=NS(position=NS(x=1.0, y=2.0, z=3.0),
-                            orientation=NS(x=0.0, y=0.0, z=0.0, w=1.0)),
-             shape=NS(type=1, dimensions=[2.0, 1.0, 0.5]), classification=6)
-    tracks = fmap.apply(NS(header=NS(stamp=NS(sec=1, nanosec=0), frame_id="base"),
+    obj = Obj(id=42, pose=Obj(position=Obj(x=1.0, y=2.0, z=3.0),
+                            orientation=Obj(x=0.0, y=0.0, z=0.0, w=1.0)),
+             shape=Obj(type=1, dimensions=[2.0, 1.0, 0.5]), classification=6)
+    tracks = fmap.apply(Obj(header=Obj(stamp=Obj(sec=1, nanosec=0), frame_id="base"),
                            objects=[obj]))
     assert isinstance(tracks, Tracks)
     assert tracks.ids.tolist() == [42] and tracks.boxes.labels == ("car",)
@@ -178,14 +178,14 @@ def test_shipped_derived_object_array() -> None:
 
 def test_vision_msgs_center_anchor_and_corner_keys() -> None:
     fmap = field_map_from_table(shipped_for("vision_msgs/msg/Detection2DArray") or {}, where="t")
-    det = NS(bbox=NS(center=NS(position=NS(x=50.0, y=40.0), theta=0.0), size_x=20.0,
-                     size_y=10.0), results=[NS(hypothesis=NS(class_id="car", score=0.7))])
-    b = fmap.apply(NS(header=NS(stamp=NS(sec=0, nanosec=7), frame_id="cam"), detections=[det]))
+    det = Obj(bbox=Obj(center=Obj(position=Obj(x=50.0, y=40.0), theta=0.0), size_x=20.0,
+                     size_y=10.0), results=[Obj(hypothesis=Obj(class_id="car", score=0.7))])
+    b = fmap.apply(Obj(header=Obj(stamp=Obj(sec=0, nanosec=7), frame_id="cam"), detections=[det]))
     assert isinstance(b, Boxes2D)
     np.testing.assert_array_equal(b.xyxy, [[40.0, 35.0, 60.0, 45.0]])
     corners = field_map_from_table({"boxes": "d", "x1": "a", "y1": "b", "x2": "c", "y2": "e",
                                     "stamp": "", "frame_id": ""}, where="t")
-    got = corners.apply(NS(d=[NS(a=1, b=2, c=3, e=4)]), stamp_ns=99)
+    got = corners.apply(Obj(d=[Obj(a=1, b=2, c=3, e=4)]), stamp_ns=99)
     assert isinstance(got, Boxes2D) and got.stamp_ns == 99
     np.testing.assert_array_equal(got.xyxy, [[1, 2, 3, 4]])
 
@@ -194,6 +194,6 @@ def test_a_path_missing_at_run_time_is_one_line() -> None:
     fmap = field_map_from_table({"boxes": "objs", "x": "r.x", "y": "r.y", "w": "r.w",
                                  "h": "r.hh", "stamp": "", "frame_id": ""}, where="inputs.d")
     with pytest.raises(FusionReplayError) as err:
-        fmap.apply(NS(objs=[NS(r=NS(x=1, y=2, w=3, h=4))]))
+        fmap.apply(Obj(objs=[Obj(r=Obj(x=1, y=2, w=3, h=4))]))
     assert str(err.value) == ("inputs.d.h: field path 'r.hh': SimpleNamespace has no field "
                               "'hh' (fields: h, w, x, y)")
