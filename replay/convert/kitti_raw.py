@@ -14,7 +14,9 @@ reflectance); image_02 (the left colour camera) as the driving contract's ``/cam
 compressed`` + ``/camera/camera_info`` (``camera``) and every camera present as
 ``/kitti/image_0N/compressed`` + ``/kitti/image_0N/camera_info`` (``camera_0N``): the PNG bytes as
 they are, CameraInfo from ``P_rect_0N`` / ``S_rect_0N`` (the ``_sync`` images are rectified:
-``D`` zeros, ``R`` identity); OXTS as ``/oxts/fix`` (sensor_msgs/NavSatFix: latitude,
+``D`` zeros, ``R`` identity; ``P`` = ``K_rect [I | 0]`` in the camera's own frame, the offset
+``P_rect_0N[:, 3]`` being in the TF below, so projecting a point of that frame with ``P`` gives the
+devkit's pixel); OXTS as ``/oxts/fix`` (sensor_msgs/NavSatFix: latitude,
 longitude, altitude, the position accuracy as a diagonal covariance), ``/oxts/imu``
 (sensor_msgs/Imu in ``base_link``: orientation from roll, pitch, yaw; angular rates wf, wl, wu;
 accelerations af, al, au) and ``/oxts/pose`` (geometry_msgs/PoseStamped in ``odom``: the devkit's
@@ -335,8 +337,10 @@ def _write(out: McapWriter, sensors: dict[str, _Sensor], cams: tuple[str, ...],
             idx = cam[-2:]
             p = _calib(cam_calib, cc, f"P_rect_{idx}", 12).reshape(3, 4)
             size = _calib(cam_calib, cc, f"S_rect_{idx}", 2)
-            infos[cam] = (round(size[0]), round(size[1]), p)
             offset = np.linalg.solve(p[:, :3], p[:, 3])  # p_cam = p_cam00 + offset
+            own = p.copy()
+            own[:, 3] = 0.0  # P in the camera's own frame: P_rect_0N's offset is in the TF
+            infos[cam] = (round(size[0]), round(size[1]), own)
             if idx != "00":
                 edges.append(("camera_00", f"camera_{idx}", tuple(-offset), (0.0, 0.0, 0.0, 1.0)))
             if cam == MAIN_CAMERA:

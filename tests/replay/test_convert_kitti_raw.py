@@ -80,7 +80,8 @@ def _stamp_line(second: float) -> str:
 
 
 def make_drive(root: Path, *, frames: int = 3, cameras: tuple[str, ...] = ("image_00",
-               "image_02"), velodyne_stamps: bool = True, oxts: bool = True) -> Path:
+               "image_02"), velodyne_stamps: bool = True, oxts: bool = True,
+               image_size: tuple[int, int] = (12, 5)) -> Path:
     """A raw drive ``root/2011_09_26/2011_09_26_drive_0001_sync`` of ``frames`` frames."""
     day = root / "2011_09_26"
     drive = day / "2011_09_26_drive_0001_sync"
@@ -91,7 +92,7 @@ def make_drive(root: Path, *, frames: int = 3, cameras: tuple[str, ...] = ("imag
     for cam in cameras:
         (drive / cam / "data").mkdir(parents=True)
         for k in range(frames):
-            (drive / cam / "data" / f"{k:010d}.png").write_bytes(_png(12, 5))
+            (drive / cam / "data" / f"{k:010d}.png").write_bytes(_png(*image_size))
         (drive / cam / "timestamps.txt").write_text(
             "".join(_stamp_line(0.1037 * k + 0.01) + "\n" for k in range(frames)))
     velo = drive / "velodyne_points"
@@ -158,7 +159,9 @@ def test_drive_converts_with_stamps_calibration_and_oxts(tmp_path: Path) -> None
         116.43032836914)
     info = by["/camera/camera_info"][0].data
     p2 = np.asarray(info.p).reshape(3, 4)
-    assert (info.width, info.height) == (12, 5) and p2[0, 3] == pytest.approx(44.85728)
+    assert (info.width, info.height) == (12, 5) and p2[0, 3] == 0.0  # offset in the TF
+    np.testing.assert_allclose(p2[:, :3], read_raw_calib(drive.parent / "calib_cam_to_cam.txt")[
+        "P_rect_02"].reshape(3, 4)[:, :3])
 
     # a Velodyne point through the recording's TF into camera 2 lands where the devkit's
     # P_rect_02 · R_rect_00 · [R|T]_velo_to_cam puts it
@@ -175,7 +178,7 @@ def test_drive_converts_with_stamps_calibration_and_oxts(tmp_path: Path) -> None
     uvw = cam["P_rect_02"].reshape(3, 4) @ r0 @ rt @ point
     lidar_to_cam = tf.lookup("camera", "lidar", by["/lidar/points"][0].stamp_ns).matrix
     xyz = (lidar_to_cam @ point)[:3]
-    uvw_tf = p2[:, :3] @ xyz
+    uvw_tf = p2 @ np.append(xyz, 1.0)
     np.testing.assert_allclose(uvw_tf[:2] / uvw_tf[2], uvw[:2] / uvw[2], atol=1e-6)
     # base_link (the OXTS unit) → lidar is calib_imu_to_velo inverted
     imu = read_raw_calib(drive.parent / "calib_imu_to_velo.txt")
@@ -213,3 +216,35 @@ def test_cli_and_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert not (tmp_path / "b.mcap").exists()
     with pytest.raises(ConversionError, match="outside the KITTI folder"):
         kitti_raw_to_mcap(drive=drive, out_path=drive / "x.mcap")
+
+
+def test_clouds_projected_on_the_camera(tmp_path: Path) -> None:
+    """examples/kitti/raw_view.toml: each sweep's points on the nearest image_02 frame, where
+    the devkit's P_rect_02 · R_rect_00 · [R|T] puts them."""
+    import tomllib
+
+    from replay.config import pipeline_from_dict
+    from replay.products import ImagePoints
+    from replay.runner import Runner
+
+    drive = make_drive(tmp_path / "k", cameras=("image_02",), image_size=(1242, 375))
+    out = tmp_path / "d.mcap"
+    kitti_raw_to_mcap(drive=drive, out_path=out)
+    example = Path(__file__).resolve().parents[2] / "examples" / "kitti" / "raw_view.toml"
+    doc = tomllib.loads(example.read_text().replace("@DRIVE@", str(out)))
+    cam = read_raw_calib(drive.parent / "calib_cam_to_cam.txt")
+    velo = read_raw_calib(drive.parent / "calib_velo_to_cam.txt")
+    rt = np.eye(4)
+    rt[:3, :3], rt[:3, 3] = velo["R"].reshape(3, 3), velo["T"]
+    r0 = np.eye(4)
+    r0[:3, :3] = cam["R_rect_00"].reshape(3, 3)
+    with Runner(pipeline_from_dict(doc, source=str(example))) as runner:
+        results = list(runner)
+    assert len(results) == 3
+    for k, res in enumerate(results):
+        pts = res.products["project.points"]
+        assert isinstance(pts, ImagePoints) and pts.image is not None
+        assert pts.width_px == 1242 and pts.indices.tolist() == [0, 1]  # the third is behind
+        for i, x in enumerate(([10.0 + k, 1.0, -0.5, 1.0], [5.0, -2.0, 0.2, 1.0])):
+            uvw = cam["P_rect_02"].reshape(3, 4) @ r0 @ rt @ np.asarray(x)
+            np.testing.assert_allclose(pts.uv_px[i], uvw[:2] / uvw[2], atol=1e-4)
