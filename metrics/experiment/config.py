@@ -285,7 +285,8 @@ def _strategy_pipeline(source: str, base: Path, name: str, doc: dict[str, Any],
                                   f"cannot read {path} ({err.strerror})") from err
         except tomllib.TOMLDecodeError as err:
             raise ExperimentError(source, f"strategies.{name}.pipeline", f"{path}: {err}") from err
-        pdoc = {k: v for k, v in loaded.items() if k in ("sync", "streams", "tf", "modules")}
+        pdoc = {k: v for k, v in loaded.items()
+                if k in ("sync", "streams", "inputs", "tf", "modules")}
         pdoc["pipeline"] = {"driver": loaded.get("pipeline", {}).get("driver", shared["driver"])}
         pdoc = _resolve_paths(pdoc, path.resolve().parent)
     else:
