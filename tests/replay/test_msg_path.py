@@ -5,6 +5,7 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from replay import open_recording
@@ -83,3 +84,96 @@ def test_bad_definition_is_one_line(tmp_path: Path) -> None:
     with pytest.raises(RecordingError) as err:
         user_types((tmp_path / "bad",))
     assert "Broken.msg" in str(err.value) and "\n" not in str(err.value)
+
+
+AUTOWARE = {  # autoware_perception_msgs (the fields the shipped mapping reads, as published)
+    "ObjectClassification": "uint8 UNKNOWN=0\nuint8 CAR=1\nuint8 PEDESTRIAN=7\nuint8 label\n"
+                            "float32 probability\n",
+    "Shape": "uint8 BOUNDING_BOX=0\nuint8 type\ngeometry_msgs/Polygon footprint\n"
+             "geometry_msgs/Vector3 dimensions\n",
+    "TrackedObjectKinematics": "geometry_msgs/PoseWithCovariance pose_with_covariance\n"
+                               "uint8 orientation_availability\n"
+                               "geometry_msgs/TwistWithCovariance twist_with_covariance\n"
+                               "geometry_msgs/AccelWithCovariance acceleration_with_covariance\n"
+                               "bool is_stationary\n",
+    "TrackedObject": "unique_identifier_msgs/UUID object_id\nfloat32 existence_probability\n"
+                     "ObjectClassification[] classification\nTrackedObjectKinematics kinematics\n"
+                     "Shape shape\n",
+    "TrackedObjects": "std_msgs/Header header\nTrackedObject[] objects\n",
+}
+
+
+def test_autoware_tracks_from_a_bag_without_definitions(tmp_path: Path) -> None:
+    """A .db3 of autoware_perception_msgs/TrackedObjects without its definitions: opened with
+    --msg-path, read through the shipped mapping into Tracks (the mapping's paths checked
+    against the real definitions)."""
+    import math
+
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from replay.config import pipeline_from_dict
+    from replay.products import Tracks
+    from replay.runner import Runner
+
+    pkg = tmp_path / "defs" / "autoware_perception_msgs" / "msg"
+    pkg.mkdir(parents=True)
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types: dict[str, object] = {}
+    for name, text in AUTOWARE.items():
+        (pkg / f"{name}.msg").write_text(text)
+        types.update(get_types_from_msg(text, f"autoware_perception_msgs/msg/{name}"))
+    store.register(types)  # type: ignore[arg-type]
+    t = store.types
+    typ = "autoware_perception_msgs/msg/TrackedObjects"
+
+    def obj(uid: int, label: int, x: float, yaw: float) -> object:
+        pose = t["geometry_msgs/msg/Pose"](
+            position=t["geometry_msgs/msg/Point"](x=x, y=1.0, z=0.5),
+            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                                          w=math.cos(yaw / 2)))
+        cov = np.zeros(36)
+        twist = t["geometry_msgs/msg/Twist"](linear=t["geometry_msgs/msg/Vector3"](x=0, y=0, z=0),
+                                             angular=t["geometry_msgs/msg/Vector3"](x=0, y=0, z=0))
+        accel = t["geometry_msgs/msg/Accel"](linear=t["geometry_msgs/msg/Vector3"](x=0, y=0, z=0),
+                                             angular=t["geometry_msgs/msg/Vector3"](x=0, y=0, z=0))
+        return t["autoware_perception_msgs/msg/TrackedObject"](
+            object_id=t["unique_identifier_msgs/msg/UUID"](
+                uuid=np.asarray([uid] + [0] * 15, np.uint8)),
+            existence_probability=0.9,
+            classification=[t["autoware_perception_msgs/msg/ObjectClassification"](
+                label=label, probability=0.75)],
+            kinematics=t["autoware_perception_msgs/msg/TrackedObjectKinematics"](
+                pose_with_covariance=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose,
+                                                                                covariance=cov),
+                orientation_availability=1,
+                twist_with_covariance=t["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=twist, covariance=cov),
+                acceleration_with_covariance=t["geometry_msgs/msg/AccelWithCovariance"](
+                    accel=accel, covariance=cov),
+                is_stationary=False),
+            shape=t["autoware_perception_msgs/msg/Shape"](
+                type=0, footprint=t["geometry_msgs/msg/Polygon"](points=[]),
+                dimensions=t["geometry_msgs/msg/Vector3"](x=4.5, y=1.8, z=1.5)))
+
+    bag = tmp_path / "aw"
+    with Writer(bag, version=8) as writer:
+        conn = writer.add_connection("/tracks", typ, typestore=store)
+        for k in range(3):
+            stamp = t["builtin_interfaces/msg/Time"](sec=10 + k, nanosec=0)
+            msg = t[typ](header=t["std_msgs/msg/Header"](stamp=stamp, frame_id="map"),
+                         objects=[obj(5, 1, 10.0 + k, 0.2), obj(9, 7, -3.0, -1.0)])
+            writer.write(conn, (10 + k) * 10**9, store.serialize_cdr(msg, typ))
+    with sqlite3.connect(next(bag.glob("*.db3"))) as con:
+        con.execute("UPDATE message_definitions SET encoded_message_definition = ''")
+    doc = {"pipeline": {"recordings": [str(bag)], "driver": "objs",
+                        "msg_path": str(tmp_path / "defs")},
+           "inputs": {"objs": {"topic": "/tracks"}}}
+    with Runner(pipeline_from_dict(doc)) as runner:
+        got = [r.products["objs"] for r in runner]
+    assert len(got) == 3 and all(isinstance(g, Tracks) for g in got)
+    last = got[-1]
+    assert isinstance(last, Tracks)
+    assert last.ids.tolist() == [5, 9] and last.boxes.labels == ("car", "pedestrian")
+    np.testing.assert_allclose(last.boxes.centers_m[:, 0], [12.0, -3.0])  # type: ignore[union-attr]
+    np.testing.assert_allclose(last.boxes.yaw_rad, [0.2, -1.0])  # type: ignore[union-attr]
