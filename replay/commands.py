@@ -233,11 +233,26 @@ def _facts_lines(summary: dict[str, Any]) -> list[str]:
 @click.option("--stamp-tolerance", type=float, default=DEFAULT_STAMP_TOLERANCE_S,
               show_default=True, metavar="S",
               help="Header stamps further than S seconds from the log time are flagged.")
-def info(paths: Sequence[Path], as_json: bool, salvage: bool, stamp_tolerance: float) -> None:
+@click.option("--types", "show_types", is_flag=True,
+              help="List each topic's message type with its field paths instead (to write a "
+              "detection mapping; echo --fields TYPE does one type).")
+def info(paths: Sequence[Path], as_json: bool, salvage: bool, stamp_tolerance: float,
+         show_types: bool) -> None:
     """Summarise recordings (opened together as one timeline): format, duration, topics,
     and per file its size, compression and chunks; flags sim time, mixed clocks, gaps and
     recordings that do not belong together."""
     with open_recording(list(paths), salvage=salvage) as rec:
+        if show_types:
+            from replay.field_cli import field_lines
+
+            seen: set[str] = set()
+            for t in rec.topics:
+                if t.msgtype in seen or t.encoding not in ("ros1", "cdr"):
+                    continue
+                seen.add(t.msgtype)
+                click.echo(f"--- {t.name}")
+                click.echo("\n".join(field_lines(t.name, rec)))
+            return
         summary = info_dict(rec, stamp_tolerance_s=stamp_tolerance)
         if as_json:
             json.dump(summary, sys.stdout, indent=2)

@@ -119,6 +119,10 @@ def test_echo_fields_and_map(shared_dir: Path, capsys: pytest.CaptureFixture[str
     out = capsys.readouterr().out
     assert "tracked_objects[].id  " in out and "tracked_objects[].roi.x_offset" in out
     assert "shipped mapping: boxes='tracked_objects'" in out
+    assert main(["info", "--types", bag]) == 0
+    out = capsys.readouterr().out
+    assert out.count("\n--- /object_pipeline/") == 2 and out.startswith("--- /object_pipeline/")
+    assert "objects_in_boxes[].min.x" in out
     assert main(["echo", bag, "--topic", TRK, "--map", "shipped", "--limit", "2"]) == 0
     out = capsys.readouterr().out
     assert out.count("--- /object_pipeline/tracking  Tracks") == 2 and "id 1545" in out
