@@ -1,0 +1,309 @@
+"""The robot_localization node replayed: callbacks prepare measurements into a time-ordered
+queue, a timer at ``frequency`` integrates every queued measurement stamped up to now and
+publishes the state.
+
+Replaying a recording, the clock is the recording's log time (``rosbag play --clock``): a message
+is received at its log time and measured at its header stamp. A measurement older than the
+filter's last one is corrected without prediction, one older than its own topic's previous
+message is dropped (the reference without ``smooth_lagged_data``). With no measurement for
+``sensor_timeout`` the state is predicted to the timer's time.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fusion.localization.filters import Ekf, FilterBase, Measurement, Ukf
+from fusion.localization.geometry import F64, rot_from_rpy
+from fusion.localization.measurements import FrameLookup, Preparer, is_unset
+from fusion.localization.params import LocalizationConfig, SensorConfig
+
+__all__ = ["FilteredState", "LocalizationNode", "make_filter"]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FilteredState:
+    """One published estimate (robot_localization's ``/odometry/filtered``)."""
+
+    stamp_ns: int
+    frame_id: str
+    child_frame_id: str
+    state: F64  # (15,) x y z roll pitch yaw, body velocities and rates, accelerations
+    covariance: F64  # (15, 15)
+
+    @property
+    def position_m(self) -> tuple[float, float, float]:
+        return float(self.state[0]), float(self.state[1]), float(self.state[2])
+
+    @property
+    def rotation_xyzw(self) -> tuple[float, float, float, float]:
+        r, p, y = (float(v) for v in self.state[3:6])
+        cr, sr = math.cos(r / 2), math.sin(r / 2)
+        cp, sp = math.cos(p / 2), math.sin(p / 2)
+        cy, sy = math.cos(y / 2), math.sin(y / 2)
+        return (
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        )
+
+
+def make_filter(config: LocalizationConfig) -> FilterBase:
+    q = np.array(config.process_noise_covariance, dtype=np.float64).reshape(15, 15)
+    p0 = np.array(config.initial_estimate_covariance, dtype=np.float64).reshape(15, 15)
+    if config.filter_type == "ukf":
+        return Ukf(process_noise=q, initial_covariance=p0, alpha=config.alpha,
+                   kappa=config.kappa, beta=config.beta)
+    return Ekf(process_noise=q, initial_covariance=p0)
+
+
+def _split(sensor: SensorConfig) -> dict[str, F64]:
+    """The reference's per-part masks: pose, twist (and, for IMUs, acceleration)."""
+    mask = np.array(sensor.config, dtype=np.float64)
+    parts: dict[str, F64] = {}
+    if sensor.kind == "odom":
+        pose = mask.copy()
+        pose[6:15] = 0.0
+        twist = mask.copy()
+        twist[0:6] = 0.0
+        twist[12:15] = 0.0
+        parts = {"pose": pose, "twist": twist}
+    elif sensor.kind == "pose":
+        pose = mask.copy()
+        pose[6:15] = 0.0
+        parts = {"pose": pose}
+    elif sensor.kind == "twist":
+        twist = mask.copy()
+        twist[0:6] = 0.0
+        twist[12:15] = 0.0
+        parts = {"twist": twist}
+    else:
+        pose = np.zeros(15)
+        pose[3:6] = mask[3:6]
+        twist = np.zeros(15)
+        twist[9:12] = mask[9:12]
+        acc = np.zeros(15)
+        acc[12:15] = mask[12:15]
+        parts = {"pose": pose, "twist": twist, "acceleration": acc}
+    return {k: v for k, v in parts.items() if v.any()}
+
+
+def _stamp_ns(header: object) -> int:
+    stamp = header.stamp  # type: ignore[attr-defined]
+    sec = getattr(stamp, "sec", None)
+    if sec is None:
+        sec = stamp.secs
+        nsec = stamp.nsecs
+    else:
+        nsec = getattr(stamp, "nanosec", None)
+        if nsec is None:
+            nsec = stamp.nsec
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def _xyz(v: object) -> tuple[float, float, float]:
+    return float(v.x), float(v.y), float(v.z)  # type: ignore[attr-defined]
+
+
+def _xyzw(q: object) -> tuple[float, float, float, float]:
+    return float(q.x), float(q.y), float(q.z), float(q.w)  # type: ignore[attr-defined]
+
+
+@dataclass(slots=True)
+class _Counts:
+    received: int = 0
+    measurements: int = 0
+    published: int = 0
+    bad_covariance: int = 0
+
+
+class LocalizationNode:
+    """One ``ekf_localization_node`` / ``ukf_localization_node``, driven by the caller's clock."""
+
+    def __init__(self, config: LocalizationConfig, lookup: FrameLookup) -> None:
+        self.config = config
+        self.filter = make_filter(config)
+        self.preparer = Preparer(
+            world_frame=config.world,
+            base_link_frame=config.base_link_frame,
+            lookup=lookup,
+            two_d_mode=config.two_d_mode,
+            gravity_m_s2=config.gravitational_acceleration,
+        )
+        self.masks = {s.name: _split(s) for s in config.sensors}
+        self.counts = _Counts()
+        self._queue: list[tuple[float, int, Measurement]] = []
+        self._seq = 0
+        self._last_published_ns: int | None = None
+        self._last_rates = np.zeros(3)
+        self._last_diff_s: float | None = None
+        self.angular_acceleration = np.zeros(3)
+
+    def reset(self) -> None:
+        self.filter.reset()
+        self.preparer.reset()
+        self.counts = _Counts()
+        self._queue.clear()
+        self._seq = 0
+        self._last_published_ns = None
+        self._last_rates = np.zeros(3)
+        self._last_diff_s = None
+        self.angular_acceleration = np.zeros(3)
+
+    # ------------------------------------------------------------------ callbacks
+    def _enqueue(self, m: Measurement | None) -> None:
+        if m is None:
+            return
+        self._seq += 1
+        heapq.heappush(self._queue, (m.time_s, self._seq, m))
+        self.counts.measurements += 1
+
+    def receive(self, sensor: SensorConfig, msg: object) -> None:
+        """A message of ``sensor``'s topic arrives (odometry, IMU, pose or twist)."""
+        self.counts.received += 1
+        masks = self.masks[sensor.name]
+        if not masks:
+            return
+        header = msg.header  # type: ignore[attr-defined]
+        stamp = _stamp_ns(header)
+        frame = str(header.frame_id).lstrip("/")
+        rates = self.filter.state[9:12].copy()
+        prep = self.preparer
+        if sensor.kind == "imu":
+            self._receive_imu(sensor, msg, masks, stamp, frame, rates)
+            return
+        if "pose" in masks:
+            pwc = msg.pose  # type: ignore[attr-defined]
+            cov = np.asarray(pwc.covariance, dtype=np.float64)
+            if not np.all(np.isfinite(cov)):
+                self.counts.bad_covariance += 1
+            else:
+                child = str(getattr(msg, "child_frame_id", "")).lstrip("/")
+                source = child if (sensor.pose_use_child_frame and child) else (
+                    self.config.base_link_frame)
+                self._enqueue(prep.pose(
+                    topic=f"{sensor.name}_pose", stamp_ns=stamp, frame_id=frame,
+                    position=_xyz(pwc.pose.position), quat_xyzw=_xyzw(pwc.pose.orientation),
+                    covariance36=cov, mask=masks["pose"], target_frame=self.config.world,
+                    source_frame=source, differential=sensor.differential,
+                    relative=sensor.relative, imu=False,
+                    threshold=sensor.pose_rejection_threshold, state_body_rates=rates,
+                ))
+        if "twist" in masks:
+            twc = msg.twist  # type: ignore[attr-defined]
+            cov = np.asarray(twc.covariance, dtype=np.float64)
+            if not np.all(np.isfinite(cov)):
+                self.counts.bad_covariance += 1
+                return
+            twist_frame = frame
+            if sensor.kind == "odom":
+                twist_frame = str(getattr(msg, "child_frame_id", "")).lstrip("/")
+            self._enqueue(prep.twist(
+                topic=f"{sensor.name}_twist", stamp_ns=stamp, frame_id=twist_frame,
+                linear=_xyz(twc.twist.linear), angular=_xyz(twc.twist.angular),
+                covariance36=cov, mask=masks["twist"], target_frame=self.config.base_link_frame,
+                threshold=sensor.twist_rejection_threshold, state_body_rates=rates,
+            ))
+
+    def _receive_imu(self, sensor: SensorConfig, msg: object, masks: dict[str, F64],
+                     stamp: int, frame: str, rates: F64) -> None:
+        prep = self.preparer
+        base = self.config.base_link_frame
+        ori_cov = np.asarray(msg.orientation_covariance, dtype=np.float64)  # type: ignore[attr-defined]
+        gyro_cov = np.asarray(msg.angular_velocity_covariance, dtype=np.float64)  # type: ignore[attr-defined]
+        acc_cov = np.asarray(msg.linear_acceleration_covariance, dtype=np.float64)  # type: ignore[attr-defined]
+        orientation = _xyzw(msg.orientation)  # type: ignore[attr-defined]
+        has_orientation = not is_unset(ori_cov)
+        if "pose" in masks and has_orientation:
+            if not np.all(np.isfinite(ori_cov)):
+                self.counts.bad_covariance += 1
+            else:
+                cov = np.zeros((6, 6))
+                cov[3:, 3:] = ori_cov.reshape(3, 3)
+                self._enqueue(prep.pose(
+                    topic=f"{sensor.name}_pose", stamp_ns=stamp, frame_id=frame,
+                    position=(0.0, 0.0, 0.0), quat_xyzw=orientation, covariance36=cov.reshape(36),
+                    mask=masks["pose"], target_frame=base, source_frame=base,
+                    differential=sensor.differential, relative=sensor.relative, imu=True,
+                    threshold=sensor.pose_rejection_threshold, state_body_rates=rates,
+                ))
+        if "twist" in masks and not is_unset(gyro_cov):
+            if not np.all(np.isfinite(gyro_cov)):
+                self.counts.bad_covariance += 1
+            else:
+                cov = np.zeros((6, 6))
+                cov[3:, 3:] = gyro_cov.reshape(3, 3)
+                self._enqueue(prep.twist(
+                    topic=f"{sensor.name}_twist", stamp_ns=stamp, frame_id=frame,
+                    linear=(0.0, 0.0, 0.0), angular=_xyz(msg.angular_velocity),  # type: ignore[attr-defined]
+                    covariance36=cov.reshape(36), mask=masks["twist"], target_frame=base,
+                    threshold=sensor.twist_rejection_threshold, state_body_rates=rates,
+                ))
+        if "acceleration" in masks and not is_unset(acc_cov):
+            if not np.all(np.isfinite(acc_cov)):
+                self.counts.bad_covariance += 1
+            else:
+                self._enqueue(prep.acceleration(
+                    topic=f"{sensor.name}_acceleration", stamp_ns=stamp, frame_id=frame,
+                    linear=_xyz(msg.linear_acceleration),  # type: ignore[attr-defined]
+                    covariance9=acc_cov,
+                    orientation_xyzw=orientation if has_orientation else None,
+                    mask=masks["acceleration"], relative=sensor.relative,
+                    remove_gravity=sensor.remove_gravitational_acceleration,
+                    threshold=sensor.linear_acceleration_rejection_threshold,
+                    state=self.filter.state, angular_acceleration=self.angular_acceleration,
+                ))
+
+    # ------------------------------------------------------------------ the timer
+    def tick(self, now_ns: int) -> FilteredState | None:
+        """One timer period: integrate what is due, publish the estimate (``None`` before the
+        first measurement, or when the stamp would repeat the last one published)."""
+        now_s = now_ns * 1e-9
+        f = self.filter
+        queue = self._queue
+        predict_now = self.config.predict_to_current_time
+        if queue:
+            while queue and queue[0][0] <= now_s:
+                _, _, m = heapq.heappop(queue)
+                f.process(m)
+        elif f.initialized and now_s - f.last_measurement_time_s >= self.config.timeout_s:
+            predict_now = True
+        if f.initialized and predict_now:
+            f.predict_to(now_s)
+        if f.initialized:
+            rates = f.state[9:12].copy()
+            if self._last_diff_s is not None and now_s > self._last_diff_s:
+                self.angular_acceleration = (rates - self._last_rates) / (now_s - self._last_diff_s)
+            self._last_rates = rates
+            self._last_diff_s = now_s
+        if not f.initialized:
+            return None
+        stamp_ns = round(f.last_measurement_time_s * 1e9)
+        if self._last_published_ns is not None and stamp_ns <= self._last_published_ns:
+            return None
+        self._last_published_ns = stamp_ns
+        self.counts.published += 1
+        return FilteredState(
+            stamp_ns=stamp_ns,
+            frame_id=self.config.world,
+            child_frame_id=self.config.child_frame,
+            state=f.state.copy(),
+            covariance=f.covariance.copy(),
+        )
+
+    def flush(self) -> FilteredState | None:
+        """Integrate everything still queued (the end of a replay) and publish."""
+        if not self._queue:
+            return None
+        last = max(t for t, _, _ in self._queue)
+        return self.tick(math.ceil(last * 1e9))
+
+
+def body_to_world(state: F64) -> F64:
+    """The rotation of the state's attitude (body → world)."""
+    return rot_from_rpy(float(state[3]), float(state[4]), float(state[5]))
