@@ -39,6 +39,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "metrics": ("metrics.cli", "metrics", "Score predictions against ground truth."),
     "compare": ("metrics.experiment", "compare", "Run strategies side by side over recordings."),
     "report": ("metrics.report", "report", "Build tables and figures from saved results."),
+    "localize": ("fusion.localization.cli", "localize",
+                 "Fuse odometry and IMU with robot_localization's EKF/UKF (param files as-is)."),
     "calibrate": ("fusion.calibration.cli", "calibrate",
                   "Calibrate a rig's extrinsics from board detections (MCPE, FCPE, PSE)."),
 }
