@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from fusion.errors import FusionError
 from fusion.localization.geometry import F64, clamp_rotation
@@ -47,7 +48,7 @@ class Measurement:
 
     topic: str
     time_s: float
-    indices: tuple[int, ...]
+    indices: npt.NDArray[np.int64]
     values: F64
     covariance: F64
     rejection_threshold: float = math.inf
@@ -123,7 +124,7 @@ class FilterBase:
         """Predict to the measurement's time (when it is newer) and correct with it; the first
         measurement sets the variables it measures and their covariance."""
         if not self.initialized:
-            idx = list(m.indices)
+            idx = m.indices
             self.state[idx] = m.values
             self.covariance[np.ix_(idx, idx)] = m.covariance
             self.initialized = True
@@ -142,20 +143,18 @@ class FilterBase:
         self.predict(dt)
         self.last_measurement_time_s += dt
 
-    def _subset(self, m: Measurement) -> tuple[list[int], F64, F64] | None:
+    def _subset(self, m: Measurement) -> tuple[npt.NDArray[np.int64], F64, F64] | None:
         """The finite part of a measurement, with the covariance guarded as the reference does
         (negative variances made positive, variances under 1e-9 raised to 1e-9)."""
-        keep = [k for k, v in enumerate(m.values) if math.isfinite(float(v))]
-        if not keep:
+        values = m.values
+        finite = np.isfinite(values)
+        if finite.all():
+            idx, z, r = m.indices, values, m.covariance.copy()
+        elif not finite.any():
             return None
-        if len(keep) == len(m.indices):
-            idx = list(m.indices)
-            z = m.values
-            r = m.covariance.copy()
         else:
-            idx = [m.indices[k] for k in keep]
-            z = m.values[keep]
-            r = m.covariance[np.ix_(keep, keep)].copy()
+            idx, z = m.indices[finite], values[finite]
+            r = m.covariance[np.ix_(finite, finite)]
         d = np.abs(np.diagonal(r))
         np.fill_diagonal(r, np.maximum(d, 1e-9))
         return idx, z, r
@@ -181,8 +180,9 @@ def _valid_delta(dt: float) -> float:
     return 0.01 if dt > 100000.0 else dt
 
 
-def _angle_positions(idx: list[int]) -> list[int]:
-    return [k for k, i in enumerate(idx) if 3 <= i <= 5]
+def _angle_positions(idx: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+    out: npt.NDArray[np.bool_] = (idx >= 3) & (idx <= 5)
+    return out
 
 
 class Ekf(FilterBase):
@@ -191,35 +191,27 @@ class Ekf(FilterBase):
     def predict(self, dt: float) -> None:
         s = self.state
         roll, pitch, yaw = float(s[3]), float(s[4]), float(s[5])
+        vx, vy, vz = float(s[6]), float(s[7]), float(s[8])
+        vp, vyaw = float(s[10]), float(s[11])
+        ax, ay, az = float(s[12]), float(s[13]), float(s[14])
         sr, cr = math.sin(roll), math.cos(roll)
         sp, cp = math.sin(pitch), math.cos(pitch)
         sy, cy = math.sin(yaw), math.cos(yaw)
         cpi = 1.0 / cp
         tp = sp * cpi
-        rot = np.array([
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ])
-        # d rot / d roll, d pitch, d yaw
-        d_roll = np.array([
-            [0.0, cy * sp * cr + sy * sr, -cy * sp * sr + sy * cr],
-            [0.0, sy * sp * cr - cy * sr, -sy * sp * sr - cy * cr],
-            [0.0, cp * cr, -cp * sr],
-        ])
-        d_pitch = np.array([
-            [-cy * sp, cy * cp * sr, cy * cp * cr],
-            [-sy * sp, sy * cp * sr, sy * cp * cr],
-            [-cp, -sp * sr, -sp * cr],
-        ])
-        d_yaw = np.array([
-            [-sy * cp, -sy * sp * sr - cy * cr, -sy * sp * cr + cy * sr],
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [0.0, 0.0, 0.0],
-        ])
+        half = 0.5 * dt * dt
+        # u: the body-frame displacement; the pose rows apply the rotation to it.
+        ux, uy, uz = vx * dt + ax * half, vy * dt + ay * half, vz * dt + az * half
+        r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+        r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+        r20, r21, r22 = -sp, cp * sr, cp * cr
         f = np.eye(STATE_SIZE)
-        f[0:3, 6:9] = rot * dt
-        f[0:3, 12:15] = rot * (0.5 * dt * dt)
+        f[0, 6], f[0, 7], f[0, 8] = r00 * dt, r01 * dt, r02 * dt
+        f[1, 6], f[1, 7], f[1, 8] = r10 * dt, r11 * dt, r12 * dt
+        f[2, 6], f[2, 7], f[2, 8] = r20 * dt, r21 * dt, r22 * dt
+        f[0, 12], f[0, 13], f[0, 14] = r00 * half, r01 * half, r02 * half
+        f[1, 12], f[1, 13], f[1, 14] = r10 * half, r11 * half, r12 * half
+        f[2, 12], f[2, 13], f[2, 14] = r20 * half, r21 * half, r22 * half
         f[3, 9] = dt
         f[3, 10] = sr * tp * dt
         f[3, 11] = cr * tp * dt
@@ -228,17 +220,22 @@ class Ekf(FilterBase):
         f[5, 10] = sr * cpi * dt
         f[5, 11] = cr * cpi * dt
         f[6, 12] = f[7, 13] = f[8, 14] = dt
-        vp, vy = float(s[10]), float(s[11])
-        u = s[6:9] * dt + s[12:15] * (0.5 * dt * dt)
         j = f.copy()
-        j[0:3, 3] = d_roll @ u
-        j[0:3, 4] = d_pitch @ u
-        j[0:3, 5] = d_yaw @ u
-        j[3, 3] = 1.0 + (cr * tp * vp - sr * tp * vy) * dt
-        j[3, 4] = (cpi * cpi * sr * vp + cpi * cpi * cr * vy) * dt
-        j[4, 3] = (-sr * vp - cr * vy) * dt
-        j[5, 3] = (cr * cpi * vp - sr * cpi * vy) * dt
-        j[5, 4] = (sr * tp * cpi * vp + cr * tp * cpi * vy) * dt
+        # d(R·u)/d(roll, pitch, yaw)
+        j[0, 3] = (cy * sp * cr + sy * sr) * uy + (-cy * sp * sr + sy * cr) * uz
+        j[1, 3] = (sy * sp * cr - cy * sr) * uy + (-sy * sp * sr - cy * cr) * uz
+        j[2, 3] = cp * cr * uy - cp * sr * uz
+        j[0, 4] = -cy * sp * ux + cy * cp * sr * uy + cy * cp * cr * uz
+        j[1, 4] = -sy * sp * ux + sy * cp * sr * uy + sy * cp * cr * uz
+        j[2, 4] = -cp * ux - sp * sr * uy - sp * cr * uz
+        j[0, 5] = -sy * cp * ux + (-sy * sp * sr - cy * cr) * uy + (-sy * sp * cr + cy * sr) * uz
+        j[1, 5] = cy * cp * ux + (cy * sp * sr - sy * cr) * uy + (cy * sp * cr + sy * sr) * uz
+        # d(Euler rates)/d(roll, pitch)
+        j[3, 3] = 1.0 + (cr * tp * vp - sr * tp * vyaw) * dt
+        j[3, 4] = (cpi * cpi * sr * vp + cpi * cpi * cr * vyaw) * dt
+        j[4, 3] = (-sr * vp - cr * vyaw) * dt
+        j[5, 3] = (cr * cpi * vp - sr * cpi * vyaw) * dt
+        j[5, 4] = (sr * tp * cpi * vp + cr * tp * cpi * vyaw) * dt
         self.state = f @ s
         self._wrap_state()
         self.covariance = j @ self.covariance @ j.T + dt * self.process_noise
@@ -249,16 +246,19 @@ class Ekf(FilterBase):
             return
         idx, z, r = sub
         p = self.covariance
-        pht = p[:, idx]
-        s_inv = np.linalg.inv(pht[idx, :] + r)
+        pht = p[:, idx]  # P Hᵀ
+        s = pht[idx] + r  # H P Hᵀ + R
+        s_inv = np.linalg.inv(s)
         k = pht @ s_inv
         innovation = z - self.state[idx]
-        for a in _angle_positions(idx):
-            innovation[a] = clamp_rotation(float(innovation[a]))
+        angles = _angle_positions(idx)
+        if angles.any():
+            innovation[angles] = _wrap_array(innovation[angles])
         if not self._passes_gate(innovation, s_inv, m.rejection_threshold):
             return
         self.state = self.state + k @ innovation
-        # Joseph form (I - KH) P (I - KH)' + K R K', with H a selection of state rows.
+        # Joseph form (I - KH) P (I - KH)' + K R K' (H selects state rows); it keeps P
+        # positive definite where the short form P - KHP loses it to rounding.
         g = np.eye(STATE_SIZE)
         g[:, idx] -= k
         self.covariance = g @ p @ g.T + k @ r @ k.T
@@ -338,11 +338,12 @@ class Ukf(FilterBase):
         zs = self.sigma[:, idx]
         z_hat = self.w_mean @ zs
         angle_pos = _angle_positions(idx)
-        if angle_pos:
+        has_angles = bool(angle_pos.any())
+        if has_angles:
             z_hat[angle_pos] = self._circular_mean(zs[:, angle_pos])
         dz = zs - z_hat
         dx = self.sigma - self.state
-        if angle_pos:
+        if has_angles:
             dz[:, angle_pos] = _wrap_array(dz[:, angle_pos])
         dx[:, 3:6] = _wrap_array(dx[:, 3:6])
         weighted = dz.T * self.w_cov
@@ -351,8 +352,8 @@ class Ukf(FilterBase):
         s_inv = np.linalg.inv(pzz + r)
         k = pxz @ s_inv
         innovation = z - z_hat
-        for a in angle_pos:
-            innovation[a] = clamp_rotation(float(innovation[a]))
+        if has_angles:
+            innovation[angle_pos] = _wrap_array(innovation[angle_pos])
         if not self._passes_gate(innovation, s_inv, m.rejection_threshold):
             return
         self.state = self.state + k @ innovation

@@ -8,6 +8,10 @@ IMU orientation is handled as the reference does: the mounting's roll, pitch and
 subtracted and the angle vector turned by the mounting yaw. ``_differential`` turns consecutive
 poses into a velocity, ``_relative`` measures from the first pose, ``two_d_mode`` pins
 z, roll, pitch and their rates to zero.
+
+What depends only on the transform (the rotated mask, the rotation of a covariance) is computed
+once per transform and covariance and reused while the TF tree is static: most drivers send the
+same covariance in every message.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from fusion.localization.filters import Measurement
 from fusion.localization.geometry import (
@@ -28,14 +33,21 @@ from fusion.localization.geometry import (
     rpy_from_rot,
 )
 
-__all__ = ["FrameLookup", "Preparer", "RigidTransform"]
+__all__ = ["IDENTITY", "FrameLookup", "Preparer", "RigidTransform", "is_unset", "merge"]
 
 # (rotation 3×3, translation 3): maps points of the source frame into the target frame.
 RigidTransform = tuple[F64, F64]
 FrameLookup = Callable[[str, str, int], RigidTransform | None]
+I64 = npt.NDArray[np.int64]
 
-_TWO_D = (2, 3, 4, 8, 9, 10, 14)
-_EYE3 = np.eye(3)
+IDENTITY: RigidTransform = (np.eye(3), np.zeros(3))
+_TWO_D = np.array([2, 3, 4, 8, 9, 10, 14])
+_EYE3 = IDENTITY[0]
+
+
+def is_unset(covariance: F64) -> bool:
+    """The IMU convention: a first covariance entry of -1 means "not provided"."""
+    return bool(math.fabs(float(covariance[0]) + 1.0) < 1e-9)
 
 
 def _mask_rows(rot: F64, mask3: F64) -> F64:
@@ -73,14 +85,22 @@ class Preparer:
     memory: dict[str, _TopicMemory] = field(default_factory=dict)
     dropped_old: int = 0
     dropped_no_tf: dict[str, str] = field(default_factory=dict)
+    _masks: dict[tuple[bytes, bytes, int], I64] = field(default_factory=dict)
+    _covs: dict[tuple[bytes, bytes, bytes, int], F64] = field(default_factory=dict)
+    _mounts: dict[bytes, tuple[float, float, float, F64]] = field(default_factory=dict)
 
     def reset(self) -> None:
         self.memory.clear()
         self.dropped_old = 0
         self.dropped_no_tf.clear()
+        self._masks.clear()
+        self._covs.clear()
+        self._mounts.clear()
 
     # ------------------------------------------------------------------ helpers
-    def _accept_stamp(self, topic: str, stamp_ns: int) -> _TopicMemory | None:
+    def accept(self, topic: str, stamp_ns: int) -> _TopicMemory | None:
+        """The topic's memory when ``stamp_ns`` is not older than its previous message (which
+        it then becomes); ``None`` (dropped) otherwise."""
         mem = self.memory.get(topic)
         if mem is None:
             mem = self.memory[topic] = _TopicMemory()
@@ -89,34 +109,62 @@ class Preparer:
             return None
         return mem
 
-    def _find(self, target: str, source: str, stamp_ns: int, topic: str) -> RigidTransform | None:
+    def find(self, target: str, source: str, stamp_ns: int, topic: str) -> RigidTransform | None:
         if target == source or not source:
-            return _EYE3, np.zeros(3)
+            return IDENTITY
         found = self.lookup(target, source, stamp_ns)
         if found is None:
             self.dropped_no_tf.setdefault(topic, f"{source} -> {target}")
         return found
 
-    def _finish(
-        self, topic: str, stamp_ns: int, values: F64, cov: F64, mask: F64, threshold: float
-    ) -> Measurement | None:
+    def _indices(self, rot: F64, mask: F64, offset: int) -> I64:
+        """Global state indices a block's mask turns into under ``rot``."""
+        key = (rot.tobytes(), mask.tobytes(), offset)
+        found = self._masks.get(key)
+        if found is None:
+            n = mask.shape[0]
+            rows = np.concatenate([_mask_rows(rot, mask[i:i + 3]) for i in range(0, n, 3)])
+            found = (np.flatnonzero(rows) + offset).astype(np.int64)
+            if len(self._masks) > 4096:
+                self._masks.clear()
+            self._masks[key] = found
+        return found
+
+    def _rotated_cov(self, rot: F64, cov: F64, sel: I64, offset: int) -> F64:
+        """``(R · C · Rᵀ)[sel, sel]`` for a 3×3 block ``R`` applied per 3 axes of ``cov``."""
+        key = (rot.tobytes(), cov.tobytes(), sel.tobytes(), offset)
+        found = self._covs.get(key)
+        if found is None:
+            n = cov.shape[0]
+            big = _block_rot(rot) if n == 6 else rot
+            full = big @ cov @ big.T
+            local = sel - offset
+            found = full[np.ix_(local, local)]
+            if len(self._covs) > 4096:
+                self._covs.clear()
+            self._covs[key] = found
+        return found
+
+    def _make(self, topic: str, stamp_ns: int, idx: I64, values: F64, cov: F64,
+              threshold: float) -> Measurement | None:
+        """A measurement of ``values``/``cov`` at ``idx`` (two_d_mode's pins added)."""
         if self.two_d_mode:
-            values[list(_TWO_D)] = 0.0
-            for i in _TWO_D:
-                cov[i, i] = 1e-6
-            mask[list(_TWO_D)] = 1.0
-        idx = tuple(int(i) for i in np.flatnonzero(mask))
-        if not idx:
+            full_v = np.zeros(15)
+            full_c = np.zeros((15, 15))
+            full_v[idx] = values
+            full_c[np.ix_(idx, idx)] = cov
+            full_v[_TWO_D] = 0.0
+            full_c[_TWO_D, _TWO_D] = 1e-6
+            mask = np.zeros(15, dtype=bool)
+            mask[idx] = True
+            mask[_TWO_D] = True
+            idx = np.flatnonzero(mask)
+            values = full_v[idx]
+            cov = full_c[np.ix_(idx, idx)]
+        if idx.shape[0] == 0:
             return None
-        sel = list(idx)
-        return Measurement(
-            topic=topic,
-            time_s=stamp_ns * 1e-9,
-            indices=idx,
-            values=values[sel].copy(),
-            covariance=cov[np.ix_(sel, sel)].copy(),
-            rejection_threshold=threshold,
-        )
+        return Measurement(topic=topic, time_s=stamp_ns * 1e-9, indices=idx, values=values,
+                           covariance=cov, rejection_threshold=threshold)
 
     # ------------------------------------------------------------------ pose
     def pose(
@@ -133,12 +181,11 @@ class Preparer:
         source_frame: str,
         differential: bool,
         relative: bool,
-        imu: bool,
         threshold: float,
         state_body_rates: F64,
     ) -> Measurement | None:
-        """A pose measurement (robot_localization's ``preparePose``)."""
-        mem = self._accept_stamp(topic, stamp_ns)
+        """A pose measurement (robot_localization's ``preparePose``, not an IMU's)."""
+        mem = self.accept(topic, stamp_ns)
         if mem is None:
             return None
         previous_stamp = mem.last_stamp_ns
@@ -147,42 +194,26 @@ class Preparer:
             target_frame = frame_id or self.world_frame
             pose_frame = target_frame
         else:
-            pose_frame = target_frame if (differential and not imu) else frame_id
+            pose_frame = target_frame if differential else frame_id
         qx, qy, qz, qw = quat_xyzw
-        rot_meas = rot_from_quat(qx, qy, qz, qw) if (qx or qy or qz or qw) else _EYE3.copy()
+        rot_meas = rot_from_quat(qx, qy, qz, qw)
         pos_meas = np.array(position, dtype=np.float64)
-        target = self._find(target_frame, pose_frame, stamp_ns, topic)
+        target = self.find(target_frame, pose_frame, stamp_ns, topic)
         if target is None:
             return None
         t_rot, t_pos = target
         src: RigidTransform | None = None
         if source_frame != self.base_link_frame:
-            src = self._find(source_frame, self.base_link_frame, stamp_ns, topic)
-        pos_mask = mask[0:3].copy()
-        ori_mask = mask[3:6].copy()
-        mount_yaw = rpy_from_rot(t_rot)[2] if imu else 0.0
-        mask_rot = rot_z(mount_yaw) if imu else t_rot
-        new_mask = mask.copy()
-        new_mask[0:3] = _mask_rows(mask_rot, pos_mask)
-        new_mask[3:6] = _mask_rows(mask_rot, ori_mask)
-        cov = np.array(covariance36, dtype=np.float64).reshape(6, 6)
+            src = self.find(source_frame, self.base_link_frame, stamp_ns, topic)
+        cov = np.asarray(covariance36, dtype=np.float64).reshape(6, 6)
         if src is not None:
             six = _block_rot(src[0])
             cov = six.T @ cov @ six
-        six = _block_rot(mask_rot if imu else t_rot)
-        cov_rot = six @ cov @ six.T
-        if imu:
-            r_off, p_off, y_off = rpy_from_rot(t_rot)
-            r, p, y = rpy_from_rot(rot_meas)
-            angles = np.array([clamp_rotation(r - r_off), clamp_rotation(p - p_off),
-                               clamp_rotation(y - y_off)])
-            angles = rot_z(y_off) @ angles
-            rot_meas = rot_from_rpy(float(angles[0]), float(angles[1]), float(angles[2]))
-            t_rot, t_pos = _EYE3, np.zeros(3)
+        idx = self._indices(t_rot, mask[0:6], 0)
         if differential:
             return self._differential(
-                mem, topic, stamp_ns, previous_stamp, (rot_meas, pos_meas), (t_rot, t_pos),
-                cov, cov_rot, six, new_mask, source_frame, threshold, state_body_rates,
+                mem, topic, stamp_ns, previous_stamp, (rot_meas, pos_meas), t_rot, cov,
+                mask, source_frame, threshold, state_body_rates,
             )
         if src is not None:
             pos_meas = rot_meas @ src[1] + pos_meas
@@ -195,12 +226,71 @@ class Preparer:
             rot_meas = i_rot.T @ rot_meas
         pos_meas = t_rot @ pos_meas + t_pos
         rot_meas = t_rot @ rot_meas
-        values = np.zeros(15)
-        values[0:3] = pos_meas
-        values[3:6] = rpy_from_rot(rot_meas)
-        full = np.zeros((15, 15))
-        full[0:6, 0:6] = cov_rot
-        return self._finish(topic, stamp_ns, values, full, new_mask, threshold)
+        values6 = np.empty(6)
+        values6[0:3] = pos_meas
+        values6[3:6] = rpy_from_rot(rot_meas)
+        cov_sel = self._rotated_cov(t_rot, cov, idx, 0)
+        return self._make(topic, stamp_ns, idx, values6[idx], cov_sel, threshold)
+
+    def imu_orientation(
+        self,
+        *,
+        topic: str,
+        stamp_ns: int,
+        frame_id: str,
+        quat_xyzw: tuple[float, float, float, float],
+        covariance9: F64,
+        mask: F64,
+        differential: bool,
+        relative: bool,
+        threshold: float,
+        state_body_rates: F64,
+    ) -> Measurement | None:
+        """An IMU's orientation: the mounting's roll, pitch, yaw subtracted, the angle vector
+        turned by the mounting yaw, the mask and covariance turned by that yaw only."""
+        mem = self.accept(topic, stamp_ns)
+        if mem is None:
+            return None
+        previous_stamp = mem.last_stamp_ns
+        mem.last_stamp_ns = stamp_ns
+        target = self.find(self.base_link_frame, frame_id or self.base_link_frame, stamp_ns,
+                           topic)
+        if target is None:
+            return None
+        mount = self._mounting(target[0])
+        r_off, p_off, y_off, yaw_rot = mount
+        qx, qy, qz, qw = quat_xyzw
+        r, p, y = rpy_from_rot(rot_from_quat(qx, qy, qz, qw))
+        a0 = clamp_rotation(r - r_off)
+        a1 = clamp_rotation(p - p_off)
+        a2 = clamp_rotation(y - y_off)
+        cy, sy = math.cos(y_off), math.sin(y_off)
+        roll, pitch, yaw = cy * a0 - sy * a1, sy * a0 + cy * a1, a2
+        rot_meas = rot_from_rpy(roll, pitch, yaw)
+        cov6 = np.zeros((6, 6))
+        cov6[3:, 3:] = np.asarray(covariance9, dtype=np.float64).reshape(3, 3)
+        if differential:
+            return self._differential(
+                mem, topic, stamp_ns, previous_stamp, (rot_meas, np.zeros(3)), _EYE3, cov6,
+                mask, self.base_link_frame, threshold, state_body_rates, cov_rot=yaw_rot,
+            )
+        if relative:
+            if mem.initial_pose is None:
+                mem.initial_pose = (rot_meas, np.zeros(3))
+            rot_meas = mem.initial_pose[0].T @ rot_meas
+        idx = self._indices(yaw_rot, mask[0:6], 0)
+        values6 = np.zeros(6)
+        values6[3:6] = rpy_from_rot(rot_meas)
+        cov_sel = self._rotated_cov(yaw_rot, cov6, idx, 0)
+        return self._make(topic, stamp_ns, idx, values6[idx], cov_sel, threshold)
+
+    def _mounting(self, t_rot: F64) -> tuple[float, float, float, F64]:
+        key = t_rot.tobytes()
+        found = self._mounts.get(key)
+        if found is None:
+            r_off, p_off, y_off = rpy_from_rot(t_rot)
+            found = self._mounts[key] = (r_off, p_off, y_off, rot_z(y_off))
+        return found
 
     def _differential(
         self,
@@ -209,33 +299,32 @@ class Preparer:
         stamp_ns: int,
         previous_stamp: int | None,
         current: RigidTransform,
-        target: RigidTransform,
+        t_rot: F64,
         cov: F64,
-        cov_rot: F64,
-        six: F64,
         mask: F64,
         source_frame: str,
         threshold: float,
         state_body_rates: F64,
+        *,
+        cov_rot: F64 | None = None,
     ) -> Measurement | None:
+        """Consecutive poses as a body velocity (``_differential``), covariance ``(Cₖ + Cₖ₋₁)·dt``
+        as the reference computes it."""
         out: Measurement | None = None
+        rot6 = _block_rot(t_rot if cov_rot is None else cov_rot)
         if (mem.previous_pose is not None and mem.previous_covariance is not None
                 and previous_stamp is not None):
             p_rot, p_pos = mem.previous_pose
             c_rot, c_pos = current
-            d_rot = p_rot.T @ c_rot
-            d_pos = p_rot.T @ (c_pos - p_pos)
-            t_rot = target[0]
-            d_pos = t_rot @ d_pos
-            d_rot = t_rot @ d_rot
+            d_rot = t_rot @ (p_rot.T @ c_rot)
+            d_pos = t_rot @ (p_rot.T @ (c_pos - p_pos))
             dt = (stamp_ns - previous_stamp) * 1e-9
             if dt > 0.0:
                 lin = d_pos / dt
                 ang = np.array(rpy_from_rot(d_rot)) / dt
                 twist_mask = np.zeros(15)
                 twist_mask[6:12] = mask[0:6]
-                prev_rot = six @ mem.previous_covariance @ six.T
-                twist_cov = (cov_rot + prev_rot) * dt
+                twist_cov = (rot6 @ cov @ rot6.T + rot6 @ mem.previous_covariance @ rot6.T) * dt
                 out = self.twist(
                     topic=topic + "_twist", stamp_ns=stamp_ns, frame_id=source_frame,
                     linear=lin, angular=ang, covariance36=twist_cov.reshape(36),
@@ -263,26 +352,26 @@ class Preparer:
     ) -> Measurement | None:
         """A twist measurement (``prepareTwist``): rotated into ``target_frame``, with the lever
         arm's ``origin × ω`` added to the linear part."""
-        mem = self._accept_stamp(topic, stamp_ns)
+        mem = self.accept(topic, stamp_ns)
         if mem is None:
             return None
         mem.last_stamp_ns = stamp_ns
-        target = self._find(target_frame, frame_id or target_frame, stamp_ns, topic)
+        target = self.find(target_frame, frame_id or target_frame, stamp_ns, topic)
         if target is None:
             return None
         t_rot, t_pos = target
-        lin = np.asarray(linear, dtype=np.float64)
-        ang = np.asarray(angular, dtype=np.float64)
-        values = np.zeros(15)
-        values[9:12] = t_rot @ ang
-        values[6:9] = t_rot @ lin + np.cross(t_pos, state_body_rates)
-        new_mask = mask.copy()
-        new_mask[6:9] = _mask_rows(t_rot, mask[6:9])
-        new_mask[9:12] = _mask_rows(t_rot, mask[9:12])
-        six = _block_rot(t_rot)
-        full = np.zeros((15, 15))
-        full[6:12, 6:12] = six @ np.asarray(covariance36, dtype=np.float64).reshape(6, 6) @ six.T
-        return self._finish(topic, stamp_ns, values, full, new_mask, threshold)
+        idx = self._indices(t_rot, mask[6:12], 6)
+        values6 = np.empty(6)
+        values6[3:6] = t_rot @ np.asarray(angular, dtype=np.float64)
+        lin = t_rot @ np.asarray(linear, dtype=np.float64)
+        if t_pos.any():
+            ox, oy, oz = float(t_pos[0]), float(t_pos[1]), float(t_pos[2])
+            wx, wy, wz = (float(v) for v in state_body_rates)
+            lin = lin + np.array([oy * wz - oz * wy, oz * wx - ox * wz, ox * wy - oy * wx])
+        values6[0:3] = lin
+        cov = np.asarray(covariance36, dtype=np.float64).reshape(6, 6)
+        cov_sel = self._rotated_cov(t_rot, cov, idx, 6)
+        return self._make(topic, stamp_ns, idx, values6[idx - 6], cov_sel, threshold)
 
     # ------------------------------------------------------------------ acceleration
     def acceleration(
@@ -304,39 +393,66 @@ class Preparer:
         """An IMU's linear acceleration (``prepareAcceleration``) in ``base_link_frame``: gravity
         removed through the IMU's orientation (the state's when it reports none), then rotated,
         with the lever arm's tangential and centripetal terms."""
-        mem = self._accept_stamp(topic, stamp_ns)
+        mem = self.accept(topic, stamp_ns)
         if mem is None:
             return None
         mem.last_stamp_ns = stamp_ns
-        target = self._find(self.base_link_frame, frame_id or self.base_link_frame, stamp_ns,
-                            topic)
+        target = self.find(self.base_link_frame, frame_id or self.base_link_frame, stamp_ns,
+                           topic)
         if target is None:
             return None
         t_rot, t_pos = target
-        acc = np.asarray(linear, dtype=np.float64).copy()
+        ax, ay, az = linear
         if remove_gravity:
-            g = np.array([0.0, 0.0, self.gravity_m_s2])
+            g = self.gravity_m_s2
             if orientation_xyzw is None:
                 basis = rot_from_rpy(float(state[3]), float(state[4]), float(state[5])) @ t_rot
-                acc -= basis.T @ g
+                gx, gy, gz = (float(v) for v in basis[2] * g)
             else:
-                att = rot_from_quat(*orientation_xyzw)
-                acc -= (t_rot.T @ att.T @ g) if relative else (att.T @ g)
-        rates = state[9:12]
-        acc = t_rot @ acc + np.cross(t_pos, angular_acceleration) - np.cross(
-            np.cross(t_pos, rates), rates
-        )
-        values = np.zeros(15)
-        values[12:15] = acc
-        new_mask = mask.copy()
-        new_mask[12:15] = _mask_rows(t_rot, mask[12:15])
-        full = np.zeros((15, 15))
-        full[12:15, 12:15] = t_rot @ np.asarray(covariance9, dtype=np.float64).reshape(3, 3) @ (
-            t_rot.T
-        )
-        return self._finish(topic, stamp_ns, values, full, new_mask, threshold)
+                x, y, z, w = orientation_xyzw
+                n = x * x + y * y + z * z + w * w
+                if n > 0.0 and abs(n - 1.0) > 1e-12:
+                    s = 1.0 / math.sqrt(n)
+                    x, y, z, w = x * s, y * s, z * s, w * s
+                # Rᵀ·(0, 0, g) is g times the attitude matrix's last row.
+                gx = 2.0 * (x * z - y * w) * g
+                gy = 2.0 * (y * z + x * w) * g
+                gz = (1.0 - 2.0 * (x * x + y * y)) * g
+                if relative:
+                    gx, gy, gz = (float(v) for v in t_rot.T @ np.array([gx, gy, gz]))
+            ax, ay, az = ax - gx, ay - gy, az - gz
+        acc = t_rot @ np.array([ax, ay, az])
+        if t_pos.any():
+            ox, oy, oz = float(t_pos[0]), float(t_pos[1]), float(t_pos[2])
+            aa = angular_acceleration
+            w = state[9:12]
+            wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+            tx, ty, tz = float(aa[0]), float(aa[1]), float(aa[2])
+            cx, cy, cz = oy * wz - oz * wy, oz * wx - ox * wz, ox * wy - oy * wx  # o × ω
+            acc = acc + np.array([
+                (oy * tz - oz * ty) - (cy * wz - cz * wy),
+                (oz * tx - ox * tz) - (cz * wx - cx * wz),
+                (ox * ty - oy * tx) - (cx * wy - cy * wx),
+            ])
+        idx = self._indices(t_rot, mask[12:15], 12)
+        cov = np.asarray(covariance9, dtype=np.float64).reshape(3, 3)
+        cov_sel = self._rotated_cov(t_rot, cov, idx, 12)
+        return self._make(topic, stamp_ns, idx, acc[idx - 12], cov_sel, threshold)
 
 
-def is_unset(covariance: F64) -> bool:
-    """The IMU convention: a first covariance entry of -1 means "not provided"."""
-    return bool(math.fabs(float(covariance[0]) + 1.0) < 1e-9)
+def merge(parts: list[Measurement]) -> Measurement:
+    """Same-time measurements with disjoint indices and no gates as one (block-diagonal noise):
+    for a linear measurement model the same update as one after the other."""
+    if len(parts) == 1:
+        return parts[0]
+    idx = np.concatenate([p.indices for p in parts])
+    values = np.concatenate([p.values for p in parts])
+    n = idx.shape[0]
+    cov = np.zeros((n, n))
+    k = 0
+    for p in parts:
+        m = p.indices.shape[0]
+        cov[k:k + m, k:k + m] = p.covariance
+        k += m
+    return Measurement(topic="+".join(p.topic for p in parts), time_s=parts[0].time_s,
+                       indices=idx, values=values, covariance=cov)

@@ -19,7 +19,7 @@ import numpy as np
 
 from fusion.localization.filters import Ekf, FilterBase, Measurement, Ukf
 from fusion.localization.geometry import F64, rot_from_rpy
-from fusion.localization.measurements import FrameLookup, Preparer, is_unset
+from fusion.localization.measurements import FrameLookup, Preparer, is_unset, merge
 from fusion.localization.params import LocalizationConfig, SensorConfig
 
 __all__ = ["FilteredState", "LocalizationNode", "make_filter"]
@@ -136,6 +136,11 @@ class LocalizationNode:
             gravity_m_s2=config.gravitational_acceleration,
         )
         self.masks = {s.name: _split(s) for s in config.sensors}
+        # Parts of one message (same stamp, disjoint variables) go in as one update where that
+        # is the same update: the EKF's measurement model is linear, so without gates and
+        # two_d_mode's shared pins one joint update equals the reference's one after another.
+        self._merge = config.filter_type == "ekf" and not config.two_d_mode
+        self._parts: list[Measurement] = []
         self.counts = _Counts()
         self._queue: list[tuple[float, int, Measurement]] = []
         self._seq = 0
@@ -159,9 +164,20 @@ class LocalizationNode:
     def _enqueue(self, m: Measurement | None) -> None:
         if m is None:
             return
+        self.counts.measurements += 1
+        if self._merge and math.isinf(m.rejection_threshold):
+            self._parts.append(m)
+            return
+        self._push(m)
+
+    def _push(self, m: Measurement) -> None:
         self._seq += 1
         heapq.heappush(self._queue, (m.time_s, self._seq, m))
-        self.counts.measurements += 1
+
+    def _end_message(self) -> None:
+        if self._parts:
+            self._push(merge(self._parts))
+            self._parts = []
 
     def receive(self, sensor: SensorConfig, msg: object) -> None:
         """A message of ``sensor``'s topic arrives (odometry, IMU, pose or twist)."""
@@ -176,7 +192,13 @@ class LocalizationNode:
         prep = self.preparer
         if sensor.kind == "imu":
             self._receive_imu(sensor, msg, masks, stamp, frame, rates)
-            return
+        else:
+            self._receive_pose_twist(sensor, msg, masks, stamp, frame, rates)
+        self._end_message()
+
+    def _receive_pose_twist(self, sensor: SensorConfig, msg: object, masks: dict[str, F64],
+                            stamp: int, frame: str, rates: F64) -> None:
+        prep = self.preparer
         if "pose" in masks:
             pwc = msg.pose  # type: ignore[attr-defined]
             cov = np.asarray(pwc.covariance, dtype=np.float64)
@@ -191,7 +213,7 @@ class LocalizationNode:
                     position=_xyz(pwc.pose.position), quat_xyzw=_xyzw(pwc.pose.orientation),
                     covariance36=cov, mask=masks["pose"], target_frame=self.config.world,
                     source_frame=source, differential=sensor.differential,
-                    relative=sensor.relative, imu=False,
+                    relative=sensor.relative,
                     threshold=sensor.pose_rejection_threshold, state_body_rates=rates,
                 ))
         if "twist" in masks:
@@ -223,13 +245,10 @@ class LocalizationNode:
             if not np.all(np.isfinite(ori_cov)):
                 self.counts.bad_covariance += 1
             else:
-                cov = np.zeros((6, 6))
-                cov[3:, 3:] = ori_cov.reshape(3, 3)
-                self._enqueue(prep.pose(
+                self._enqueue(prep.imu_orientation(
                     topic=f"{sensor.name}_pose", stamp_ns=stamp, frame_id=frame,
-                    position=(0.0, 0.0, 0.0), quat_xyzw=orientation, covariance36=cov.reshape(36),
-                    mask=masks["pose"], target_frame=base, source_frame=base,
-                    differential=sensor.differential, relative=sensor.relative, imu=True,
+                    quat_xyzw=orientation, covariance9=ori_cov, mask=masks["pose"],
+                    differential=sensor.differential, relative=sensor.relative,
                     threshold=sensor.pose_rejection_threshold, state_body_rates=rates,
                 ))
         if "twist" in masks and not is_unset(gyro_cov):
