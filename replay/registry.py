@@ -49,6 +49,8 @@ BUILTIN: Mapping[str, str] = {
     "board_stereo": "fusion.calibration.modules:BoardStereoModule",
     "board_cloud": "fusion.calibration.modules:BoardCloudModule",
     "board_radar": "fusion.calibration.modules:BoardRadarModule",
+    "ekf_localization": "fusion.localization.modules:EkfLocalizationModule",
+    "ukf_localization": "fusion.localization.modules:UkfLocalizationModule",
 }
 
 

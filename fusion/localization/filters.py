@@ -248,7 +248,7 @@ class Ekf(FilterBase):
         p = self.covariance
         pht = p[:, idx]  # P Hᵀ
         s = pht[idx] + r  # H P Hᵀ + R
-        s_inv = np.linalg.inv(s)
+        s_inv: F64 = np.linalg.inv(s).astype(np.float64, copy=False)
         k = pht @ s_inv
         innovation = z - self.state[idx]
         angles = _angle_positions(idx)
@@ -349,7 +349,7 @@ class Ukf(FilterBase):
         weighted = dz.T * self.w_cov
         pzz = weighted @ dz
         pxz = (dx.T * self.w_cov) @ dz
-        s_inv = np.linalg.inv(pzz + r)
+        s_inv: F64 = np.linalg.inv(pzz + r)
         k = pxz @ s_inv
         innovation = z - z_hat
         if has_angles:

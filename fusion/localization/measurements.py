@@ -425,8 +425,7 @@ class Preparer:
         if t_pos.any():
             ox, oy, oz = float(t_pos[0]), float(t_pos[1]), float(t_pos[2])
             aa = angular_acceleration
-            w = state[9:12]
-            wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+            wx, wy, wz = float(state[9]), float(state[10]), float(state[11])
             tx, ty, tz = float(aa[0]), float(aa[1]), float(aa[2])
             cx, cy, cz = oy * wz - oz * wy, oz * wx - ox * wz, ox * wy - oy * wx  # o × ω
             acc = acc + np.array([

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -189,7 +189,6 @@ class LocalizationNode:
         stamp = _stamp_ns(header)
         frame = str(header.frame_id).lstrip("/")
         rates = self.filter.state[9:12].copy()
-        prep = self.preparer
         if sensor.kind == "imu":
             self._receive_imu(sensor, msg, masks, stamp, frame, rates)
         else:

@@ -90,7 +90,9 @@ class LocalizationConfig:
 
     @property
     def timeout_s(self) -> float:
-        return self.sensor_timeout_s if self.sensor_timeout_s is not None else 1.0 / self.frequency_hz
+        if self.sensor_timeout_s is not None:
+            return self.sensor_timeout_s
+        return 1.0 / self.frequency_hz
 
     @property
     def world(self) -> str:

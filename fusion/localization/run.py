@@ -142,8 +142,10 @@ def localize_recording(
     static_transforms: Sequence[StaticTransform] = (),
     tf_topics: Sequence[str] = ("/tf", "/tf_static"),
     on_progress: Callable[[int], None] | None = None,
+    end_ns: int | None = None,
 ) -> LocalizeResult:
-    """Replay ``recording`` through a node built from ``config``; returns what it published."""
+    """Replay ``recording`` (up to log time ``end_ns``, exclusive) through a node built from
+    ``config``; returns what it published."""
     buffer = TransformBuffer(static=static_transforms, extrapolation_tolerance_ns=10**18)
     lookup = _Lookup(buffer)
     node = LocalizationNode(config, lookup)
@@ -161,7 +163,7 @@ def localize_recording(
     next_tick: int | None = None
     first_ns: int | None = None
     last_ns = 0
-    for msg in recording.messages([*by_topic, *tf_wanted]):
+    for msg in recording.messages([*by_topic, *tf_wanted], end=end_ns):
         t = msg.log_time_ns
         if first_ns is None:
             first_ns = t
