@@ -92,13 +92,15 @@ class FilterBase:
     """What both filters share: initialisation from the first measurement, the time bookkeeping
     of ``processMeasurement`` (predict only forward in time), the Mahalanobis gate."""
 
-    def __init__(self, *, process_noise: F64, initial_covariance: F64) -> None:
+    def __init__(self, *, process_noise: F64, initial_covariance: F64,
+                 dynamic_process_noise: bool = False) -> None:
         for label, m in (("process_noise_covariance", process_noise),
                          ("initial_estimate_covariance", initial_covariance)):
             if m.shape != (STATE_SIZE, STATE_SIZE) or not np.all(np.isfinite(m)):
                 raise FusionError(f"{label} must be a finite 15×15 matrix")
         self.process_noise = np.array(process_noise, dtype=np.float64)
         self.initial_covariance = np.array(initial_covariance, dtype=np.float64)
+        self.dynamic_process_noise = dynamic_process_noise
         self.state = np.zeros(STATE_SIZE, dtype=np.float64)
         self.covariance = self.initial_covariance.copy()
         self.initialized = False
@@ -142,6 +144,17 @@ class FilterBase:
         dt = _valid_delta(time_s - self.last_measurement_time_s)
         self.predict(dt)
         self.last_measurement_time_s += dt
+
+    def _process_noise(self) -> F64:
+        """Q; with ``dynamic_process_noise_covariance`` its pose block scaled by the squared norm
+        of the state's velocity (robot_localization's rule: a robot at rest gains no pose
+        uncertainty)."""
+        if not self.dynamic_process_noise:
+            return self.process_noise
+        q = self.process_noise.copy()
+        speed2 = float(self.state[6:12] @ self.state[6:12])
+        q[0:6, 0:6] *= speed2
+        return q
 
     def _subset(self, m: Measurement) -> tuple[npt.NDArray[np.int64], F64, F64] | None:
         """The finite part of a measurement, with the covariance guarded as the reference does
@@ -236,9 +249,10 @@ class Ekf(FilterBase):
         j[4, 3] = (-sr * vp - cr * vyaw) * dt
         j[5, 3] = (cr * cpi * vp - sr * cpi * vyaw) * dt
         j[5, 4] = (sr * tp * cpi * vp + cr * tp * cpi * vyaw) * dt
+        q = self._process_noise()
         self.state = f @ s
         self._wrap_state()
-        self.covariance = j @ self.covariance @ j.T + dt * self.process_noise
+        self.covariance = j @ self.covariance @ j.T + dt * q
 
     def correct(self, m: Measurement) -> None:
         sub = self._subset(m)
@@ -277,8 +291,10 @@ class Ukf(FilterBase):
         alpha: float = 0.001,
         kappa: float = 0.0,
         beta: float = 2.0,
+        dynamic_process_noise: bool = False,
     ) -> None:
-        super().__init__(process_noise=process_noise, initial_covariance=initial_covariance)
+        super().__init__(process_noise=process_noise, initial_covariance=initial_covariance,
+                         dynamic_process_noise=dynamic_process_noise)
         n = STATE_SIZE
         self.lam = alpha * alpha * (n + kappa) - n
         if n + self.lam <= 0.0:
@@ -324,7 +340,7 @@ class Ukf(FilterBase):
         diff = pts - mean
         diff[:, 3:6] = _wrap_array(diff[:, 3:6])
         self.state = mean
-        self.covariance = (diff.T * self.w_cov) @ diff + dt * self.process_noise
+        self.covariance = (diff.T * self.w_cov) @ diff + dt * self._process_noise()
         self._wrap_state()
         self.uncorrected = True
 

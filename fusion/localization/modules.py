@@ -35,10 +35,10 @@ _INPUTS = tuple(f"{kind}{i}" for kind in ("odom", "imu", "pose", "twist") for i 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class LocalizationModuleParams:
-    """``params_file``: a robot_localization parameter file (any layout ``localize`` reads);
+    """``params_path``: a robot_localization parameter file (any layout ``localize`` reads);
     ``node``: which node of it, when it holds several filter nodes."""
 
-    params_file: str = ""
+    params_path: str = ""
     node: str = ""
 
 
@@ -66,14 +66,14 @@ class _LocalizationModule:
 
     def __init__(self, params: LocalizationModuleParams | None = None) -> None:
         self.params = params or LocalizationModuleParams()
-        if not self.params.params_file:
-            raise ModuleConfigError(self.name, "params_file",
+        if not self.params.params_path:
+            raise ModuleConfigError(self.name, "params_path",
                                     "give a robot_localization parameter file")
         try:
-            read = read_params_file(Path(self.params.params_file),
+            read = read_params_file(Path(self.params.params_path),
                                     node=self.params.node or None)
         except LocalizationParamsError as err:
-            raise ModuleConfigError(self.name, "params_file", str(err)) from err
+            raise ModuleConfigError(self.name, "params_path", str(err)) from err
         self.config = dataclasses.replace(read.config, filter_type=self.filter_type)
         self.sensors = {s.name: s for s in self.config.sensors}
         self._lookup = _FrameLookup()
@@ -102,7 +102,7 @@ class _LocalizationModule:
             if sensor is None:
                 raise ModuleConfigError(
                     self.name, f"inputs.{name}",
-                    f"{self.params.params_file} configures no {name} "
+                    f"{self.params.params_path} configures no {name} "
                     f"(it has {', '.join(self.sensors) or 'none'})",
                 )
             messages = given if isinstance(given, tuple | list) else (given,)

@@ -56,10 +56,11 @@ class FilteredState:
 def make_filter(config: LocalizationConfig) -> FilterBase:
     q = np.array(config.process_noise_covariance, dtype=np.float64).reshape(15, 15)
     p0 = np.array(config.initial_estimate_covariance, dtype=np.float64).reshape(15, 15)
+    dynamic = config.dynamic_process_noise_covariance
     if config.filter_type == "ukf":
         return Ukf(process_noise=q, initial_covariance=p0, alpha=config.alpha,
-                   kappa=config.kappa, beta=config.beta)
-    return Ekf(process_noise=q, initial_covariance=p0)
+                   kappa=config.kappa, beta=config.beta, dynamic_process_noise=dynamic)
+    return Ekf(process_noise=q, initial_covariance=p0, dynamic_process_noise=dynamic)
 
 
 def _split(sensor: SensorConfig) -> dict[str, F64]:

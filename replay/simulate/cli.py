@@ -208,3 +208,20 @@ def _register_aliases() -> None:
 
 
 _register_aliases()
+
+
+@simulate.command(name="localization")
+@click.option("--duration-s", type=float, default=120.0, show_default=True,
+              help="Simulated seconds.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds every noise source.")
+@click.option("--out", type=click.Path(path_type=Path), required=True,
+              help="Recording to write (MCAP, atomically).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing recording.")
+def localization(duration_s: float, seed: int, out: Path, overwrite: bool) -> None:
+    """A wheeled robot: drifting wheel odometry, an IMU with bias and gravity, ground truth."""
+    from replay.simulate.localization import simulate_localization
+
+    summary = simulate_localization(out, duration_s=duration_s, seed=seed, overwrite=overwrite)
+    counts = ", ".join(f"{k} {v}" for k, v in summary.message_counts.items())
+    click.echo(f"{summary.path}: {summary.duration_s:.0f} s, seed {seed} ({counts}); wheel "
+               f"odometry ends {summary.odometry_final_error_m:.2f} m from the truth")
