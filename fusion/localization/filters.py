@@ -39,6 +39,7 @@ STATE_SIZE = 15
 ANGLES = (3, 4, 5)
 _PI = math.pi
 _TAU = 2.0 * math.pi
+_EYE = np.eye(15)
 
 
 @dataclass(slots=True, kw_only=True)
@@ -162,14 +163,16 @@ class FilterBase:
         values = m.values
         finite = np.isfinite(values)
         if finite.all():
-            idx, z, r = m.indices, values, m.covariance.copy()
+            idx, z, r = m.indices, values, m.covariance
         elif not finite.any():
             return None
         else:
             idx, z = m.indices[finite], values[finite]
             r = m.covariance[np.ix_(finite, finite)]
-        d = np.abs(np.diagonal(r))
-        np.fill_diagonal(r, np.maximum(d, 1e-9))
+        d = np.diagonal(r)
+        if not (d >= 1e-9).all():
+            r = r.copy()
+            np.fill_diagonal(r, np.maximum(np.abs(d), 1e-9))
         return idx, z, r
 
     def _passes_gate(self, innovation: F64, s_inv: F64, threshold: float) -> bool:
@@ -218,7 +221,7 @@ class Ekf(FilterBase):
         r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
         r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
         r20, r21, r22 = -sp, cp * sr, cp * cr
-        f = np.eye(STATE_SIZE)
+        f = _EYE.copy()
         f[0, 6], f[0, 7], f[0, 8] = r00 * dt, r01 * dt, r02 * dt
         f[1, 6], f[1, 7], f[1, 8] = r10 * dt, r11 * dt, r12 * dt
         f[2, 6], f[2, 7], f[2, 8] = r20 * dt, r21 * dt, r22 * dt
@@ -273,7 +276,7 @@ class Ekf(FilterBase):
         self.state = self.state + k @ innovation
         # Joseph form (I - KH) P (I - KH)' + K R K' (H selects state rows); it keeps P
         # positive definite where the short form P - KHP loses it to rounding.
-        g = np.eye(STATE_SIZE)
+        g = _EYE.copy()
         g[:, idx] -= k
         self.covariance = g @ p @ g.T + k @ r @ k.T
         self._wrap_state()
@@ -327,6 +330,26 @@ class Ukf(FilterBase):
         self.sigma[1 : STATE_SIZE + 1] = x + low.T
         self.sigma[STATE_SIZE + 1 :] = x - low.T
 
+    def _correct_linear(self, m: Measurement, idx: npt.NDArray[np.int64], z: F64, r: F64) -> None:
+        """The update with sigma points drawn afresh from (x, P): for a measurement that
+        selects state variables their mean is x[idx], their covariance P[idx, idx] and the
+        cross covariance P[:, idx] (the unscented transform is exact for a linear function),
+        so the update is written in those terms — the same numbers, without 31 points."""
+        p = self.covariance
+        pxz = p[:, idx]
+        pzz = pxz[idx]
+        s_inv: F64 = np.linalg.inv(pzz + r).astype(np.float64, copy=False)
+        k = pxz @ s_inv
+        innovation = z - self.state[idx]
+        angle_pos = _angle_positions(idx)
+        if angle_pos.any():
+            innovation[angle_pos] = _wrap_array(innovation[angle_pos])
+        if not self._passes_gate(innovation, s_inv, m.rejection_threshold):
+            return
+        self.state = self.state + k @ innovation
+        self.covariance = p - k @ pzz @ k.T
+        self._wrap_state()
+
     def _circular_mean(self, angles: F64) -> F64:
         out: F64 = np.arctan2(self.w_mean @ np.sin(angles), self.w_mean @ np.cos(angles))
         return out
@@ -345,12 +368,13 @@ class Ukf(FilterBase):
         self.uncorrected = True
 
     def correct(self, m: Measurement) -> None:
-        if not self.uncorrected:
-            self._generate()
         sub = self._subset(m)
         if sub is None:
             return
         idx, z, r = sub
+        if not self.uncorrected:
+            self._correct_linear(m, idx, z, r)
+            return
         zs = self.sigma[:, idx]
         z_hat = self.w_mean @ zs
         angle_pos = _angle_positions(idx)

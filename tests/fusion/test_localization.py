@@ -217,3 +217,39 @@ def test_cli_bad_input_exits_2_and_writes_nothing(
         lines = [line for line in err.splitlines() if line.strip()]
         assert len(lines) == 1 and message in lines[0], (name, err)
         assert not out.exists() or not any(out.iterdir())
+
+
+def test_modules_are_registered_and_check_their_inputs(tmp_path: Path) -> None:
+    from fusion.errors import ModuleConfigError
+    from replay import registry
+    from replay.module import ModuleFrame
+
+    examples = Path(__file__).resolve().parents[2] / "examples" / "localization"
+    module = registry.create("ukf_localization",
+                             {"params_path": str(examples / "ekf.yaml")})
+    assert module.config.filter_type == "ukf"  # type: ignore[attr-defined]
+    assert module.step(ModuleFrame(index=0, stamp_ns=0, inputs={})) == {}
+    with pytest.raises(ModuleConfigError, match="configures no pose0"):
+        module.step(ModuleFrame(index=1, stamp_ns=1, inputs={"pose0": ()}))
+    with pytest.raises(ModuleConfigError, match="params_path"):
+        registry.create("ekf_localization", {})
+
+
+def test_ukf_linear_update_equals_the_sigma_point_update() -> None:
+    """Drawn afresh from (x, P), sigma points give the selection measurement exactly; the
+    closed form the UKF uses then is the same update."""
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(15, 15)) * 0.1
+    p = a @ a.T + np.eye(15) * 0.01
+    x = rng.normal(size=15) * 0.3
+    m = Measurement(topic="imu0", time_s=0.0, indices=np.array([3, 5, 9, 11, 12]),
+                    values=x[[3, 5, 9, 11, 12]] + 0.05, covariance=np.eye(5) * 0.02)
+    closed, sigma = (Ukf(process_noise=Q, initial_covariance=p) for _ in range(2))
+    for f in (closed, sigma):
+        f.state, f.covariance, f.initialized = x.copy(), p.copy(), True
+    closed.correct(m)
+    sigma._generate()
+    sigma.uncorrected = True  # use the points just drawn: the sigma-point path
+    sigma.correct(m)
+    assert closed.state == pytest.approx(sigma.state, abs=1e-8)
+    assert closed.covariance == pytest.approx(sigma.covariance, abs=1e-8)
