@@ -57,6 +57,10 @@ def localize(recordings: Sequence[Path], params_path: Path, filter_type: str | N
     if params.ignored_keys:
         click.echo(f"{WARNING_PREFIX}{params_path}: ignored (not reproduced offline): "
                    f"{', '.join(params.ignored_keys)}", err=True)
+    for sensor in config.sensors:
+        if not any(sensor.config):
+            click.echo(f"{WARNING_PREFIX}{params_path}: {sensor.name} ({sensor.topic}) has every "
+                       f"{sensor.name}_config entry false: it is not used", err=True)
     rec = open_recording(list(recordings))
     with rec:
         label = " + ".join(p.name for p in rec.paths)
@@ -70,7 +74,7 @@ def localize(recordings: Sequence[Path], params_path: Path, filter_type: str | N
         from tqdm import tqdm
 
         with tqdm(total=max(total, 1) / 1e9, unit="s", desc=f"localize ({config.filter_type})",
-                  leave=False, disable=not (progress.show_bar() and progress._enabled),
+                  leave=False, disable=not progress.show_bar(),
                   bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]",
                   ) as bar:
             done = [0.0]
