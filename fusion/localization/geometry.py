@@ -7,7 +7,16 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["F64", "clamp_rotation", "rot_from_quat", "rot_from_rpy", "rot_z", "rpy_from_rot"]
+__all__ = [
+    "F64",
+    "canonical_rpy",
+    "clamp_rotation",
+    "rot_from_quat",
+    "rot_from_rpy",
+    "rot_z",
+    "rpy_from_quat",
+    "rpy_from_rot",
+]
 
 F64 = npt.NDArray[np.float64]
 
@@ -76,3 +85,26 @@ def rpy_from_rot(r: F64) -> tuple[float, float, float]:
     roll = math.atan2(float(r[2, 1]) / cp, float(r[2, 2]) / cp)
     yaw = math.atan2(float(r[1, 0]) / cp, float(r[0, 0]) / cp)
     return roll, pitch, yaw
+
+
+def rpy_from_quat(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
+    """:func:`rpy_from_rot` of :func:`rot_from_quat`, in scalars (the hot path of IMU data)."""
+    n = x * x + y * y + z * z + w * w
+    if n == 0.0 or not math.isfinite(n):
+        return 0.0, 0.0, 0.0
+    s = 2.0 / n
+    r20 = s * (x * z - y * w)
+    if abs(r20) >= 1.0:
+        return rpy_from_rot(rot_from_quat(x, y, z, w))
+    pitch = -math.asin(r20)
+    roll = math.atan2(s * (y * z + x * w), 1.0 - s * (x * x + y * y))
+    yaw = math.atan2(s * (x * y + z * w), 1.0 - s * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def canonical_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """The roll, pitch, yaw :func:`rpy_from_rot` gives for ``rot_from_rpy(roll, pitch, yaw)``
+    (angles outside the principal ranges folded back), in scalars."""
+    if -_PI / 2 < pitch < _PI / 2 and -_PI <= roll <= _PI and -_PI <= yaw <= _PI:
+        return roll, pitch, yaw
+    return rpy_from_rot(rot_from_rpy(roll, pitch, yaw))

@@ -26,10 +26,12 @@ import numpy.typing as npt
 from fusion.localization.filters import Measurement
 from fusion.localization.geometry import (
     F64,
+    canonical_rpy,
     clamp_rotation,
     rot_from_quat,
     rot_from_rpy,
     rot_z,
+    rpy_from_quat,
     rpy_from_rot,
 )
 
@@ -259,16 +261,21 @@ class Preparer:
             return None
         mount = self._mounting(target[0])
         r_off, p_off, y_off, yaw_rot = mount
-        qx, qy, qz, qw = quat_xyzw
-        r, p, y = rpy_from_rot(rot_from_quat(qx, qy, qz, qw))
+        r, p, y = rpy_from_quat(*quat_xyzw)
         a0 = clamp_rotation(r - r_off)
         a1 = clamp_rotation(p - p_off)
         a2 = clamp_rotation(y - y_off)
         cy, sy = math.cos(y_off), math.sin(y_off)
         roll, pitch, yaw = cy * a0 - sy * a1, sy * a0 + cy * a1, a2
-        rot_meas = rot_from_rpy(roll, pitch, yaw)
         cov6 = np.zeros((6, 6))
         cov6[3:, 3:] = np.asarray(covariance9, dtype=np.float64).reshape(3, 3)
+        if not (differential or relative):
+            idx = self._indices(yaw_rot, mask[0:6], 0)
+            values6 = np.zeros(6)
+            values6[3:6] = canonical_rpy(roll, pitch, yaw)
+            cov_sel = self._rotated_cov(yaw_rot, cov6, idx, 0)
+            return self._make(topic, stamp_ns, idx, values6[idx], cov_sel, threshold)
+        rot_meas = rot_from_rpy(roll, pitch, yaw)
         if differential:
             return self._differential(
                 mem, topic, stamp_ns, previous_stamp, (rot_meas, np.zeros(3)), _EYE3, cov6,

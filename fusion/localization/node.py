@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusion.localization.filters import Ekf, FilterBase, Measurement, Ukf
-from fusion.localization.geometry import F64, rot_from_rpy
+from fusion.localization.geometry import F64
 from fusion.localization.measurements import FrameLookup, Preparer, is_unset, merge
 from fusion.localization.params import LocalizationConfig, SensorConfig
 
@@ -322,7 +322,3 @@ class LocalizationNode:
         last = max(t for t, _, _ in self._queue)
         return self.tick(math.ceil(last * 1e9))
 
-
-def body_to_world(state: F64) -> F64:
-    """The rotation of the state's attitude (body → world)."""
-    return rot_from_rpy(float(state[3]), float(state[4]), float(state[5]))

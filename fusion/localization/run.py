@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fusion.errors import FusionError
-from fusion.localization.geometry import F64, rot_from_quat
+from fusion.localization.geometry import rot_from_quat
 from fusion.localization.measurements import RigidTransform
 from fusion.localization.node import FilteredState, LocalizationNode
 from fusion.localization.params import LocalizationConfig, SensorConfig
@@ -160,7 +160,7 @@ def localize_recording(
     }
     period_ns = round(1e9 / config.frequency_hz)
     states: list[FilteredState] = []
-    next_tick: int | None = None
+    next_tick = 0
     first_ns: int | None = None
     last_ns = 0
     for msg in recording.messages([*by_topic, *tf_wanted], end=end_ns):
@@ -168,7 +168,6 @@ def localize_recording(
         if first_ns is None:
             first_ns = t
             next_tick = t + period_ns
-        assert next_tick is not None
         while t > next_tick:
             out = node.tick(next_tick)
             if out is not None:
@@ -193,7 +192,7 @@ def localize_recording(
             odo.rotations_xyzw.append((float(q.x), float(q.y), float(q.z), float(q.w)))
         if on_progress is not None:
             on_progress(t)
-    if next_tick is not None:
+    if first_ns is not None:
         out = node.tick(last_ns)
         if out is not None:
             states.append(out)
@@ -210,7 +209,3 @@ def localize_recording(
         missing_tf=dict(node.preparer.dropped_no_tf),
     )
 
-
-def final_position(result: LocalizeResult) -> F64 | None:
-    final = result.final
-    return None if final is None else np.array(final.position_m)
