@@ -202,7 +202,7 @@ class LocalizationNode:
         if "pose" in masks:
             pwc = msg.pose  # type: ignore[attr-defined]
             cov = np.asarray(pwc.covariance, dtype=np.float64)
-            if not np.all(np.isfinite(cov)):
+            if not np.isfinite(cov).all():
                 self.counts.bad_covariance += 1
             else:
                 child = str(getattr(msg, "child_frame_id", "")).lstrip("/")
@@ -219,7 +219,7 @@ class LocalizationNode:
         if "twist" in masks:
             twc = msg.twist  # type: ignore[attr-defined]
             cov = np.asarray(twc.covariance, dtype=np.float64)
-            if not np.all(np.isfinite(cov)):
+            if not np.isfinite(cov).all():
                 self.counts.bad_covariance += 1
                 return
             twist_frame = frame
@@ -242,7 +242,7 @@ class LocalizationNode:
         orientation = _xyzw(msg.orientation)  # type: ignore[attr-defined]
         has_orientation = not is_unset(ori_cov)
         if "pose" in masks and has_orientation:
-            if not np.all(np.isfinite(ori_cov)):
+            if not np.isfinite(ori_cov).all():
                 self.counts.bad_covariance += 1
             else:
                 self._enqueue(prep.imu_orientation(
@@ -252,7 +252,7 @@ class LocalizationNode:
                     threshold=sensor.pose_rejection_threshold, state_body_rates=rates,
                 ))
         if "twist" in masks and not is_unset(gyro_cov):
-            if not np.all(np.isfinite(gyro_cov)):
+            if not np.isfinite(gyro_cov).all():
                 self.counts.bad_covariance += 1
             else:
                 cov = np.zeros((6, 6))
@@ -264,7 +264,7 @@ class LocalizationNode:
                     threshold=sensor.twist_rejection_threshold, state_body_rates=rates,
                 ))
         if "acceleration" in masks and not is_unset(acc_cov):
-            if not np.all(np.isfinite(acc_cov)):
+            if not np.isfinite(acc_cov).all():
                 self.counts.bad_covariance += 1
             else:
                 self._enqueue(prep.acceleration(
