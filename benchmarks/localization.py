@@ -82,13 +82,13 @@ def main() -> int:
                                      IMU_MOUNT])
             doc = json.loads(out.strip().splitlines()[-1])
             duration, final = float(doc["duration_s"]), doc["final"]
-            if wall < best.get("replay", (float("inf"), 0.0))[0]:
-                best["replay"] = (wall, cpu)
+            old = best.get("replay", (float("inf"), float("inf")))
+            best["replay"] = (min(old[0], wall), min(old[1], cpu))
             with tempfile.TemporaryDirectory() as tmp:
                 wall, cpu, _ = _child([str(exe), "localize", str(bag), "--params", str(params),
                                        "--static-tf", IMU_MOUNT, "--out", tmp])
-            if wall < best.get("command", (float("inf"), 0.0))[0]:
-                best["command"] = (wall, cpu)
+            old = best.get("command", (float("inf"), float("inf")))
+            best["command"] = (min(old[0], wall), min(old[1], cpu))
         expected, tolerance = REFERENCE[kind]
         error = sum((a - b) ** 2 for a, b in zip(final, expected, strict=True)) ** 0.5
         ok = ok and error < tolerance
@@ -97,7 +97,7 @@ def main() -> int:
                          f"{duration / cpu:.0f}×",
                          f"{TARGET[kind]:.0f}×" if what == "replay" else "",
                          f"{error:.3f} / {tolerance}"))
-    print(f"test1.bag, best of {args.repeats}; real time = the bag's duration")
+    print(f"test1.bag, best wall and best CPU of {args.repeats}; real time = the bag's duration")
     print(table(rows, ("filter", "what", "wall s", "cpu s", "× real (wall)", "× real (cpu)",
                        "target", "final error m / tol")))
     return 0 if ok else 1

@@ -127,9 +127,10 @@ class FilterBase:
         """Predict to the measurement's time (when it is newer) and correct with it; the first
         measurement sets the variables it measures and their covariance."""
         if not self.initialized:
-            idx = m.indices
-            self.state[idx] = m.values
-            self.covariance[np.ix_(idx, idx)] = m.covariance
+            finite = np.isfinite(m.values)
+            idx = m.indices[finite]
+            self.state[idx] = m.values[finite]
+            self.covariance[np.ix_(idx, idx)] = m.covariance[np.ix_(finite, finite)]
             self.initialized = True
             self.last_measurement_time_s = m.time_s
             return
@@ -189,6 +190,17 @@ class FilterBase:
         s[3] = clamp_rotation(float(s[3]))
         s[4] = clamp_rotation(float(s[4]))
         s[5] = clamp_rotation(float(s[5]))
+
+
+def _inverse(s: F64, m: Measurement) -> F64:
+    try:
+        out: F64 = np.linalg.inv(s).astype(np.float64, copy=False)
+    except np.linalg.LinAlgError as err:
+        raise FusionError(
+            f"{m.topic} at {m.time_s:.9f} s: the innovation covariance is singular (the filter "
+            "diverged: check process_noise_covariance and the inputs' covariances)"
+        ) from err
+    return out
 
 
 def _valid_delta(dt: float) -> float:
@@ -265,7 +277,7 @@ class Ekf(FilterBase):
         p = self.covariance
         pht = p[:, idx]  # P Hᵀ
         s = pht[idx] + r  # H P Hᵀ + R
-        s_inv: F64 = np.linalg.inv(s).astype(np.float64, copy=False)
+        s_inv = _inverse(s, m)
         k = pht @ s_inv
         innovation = z - self.state[idx]
         angles = _angle_positions(idx)
@@ -338,7 +350,7 @@ class Ukf(FilterBase):
         p = self.covariance
         pxz = p[:, idx]
         pzz = pxz[idx]
-        s_inv: F64 = np.linalg.inv(pzz + r).astype(np.float64, copy=False)
+        s_inv = _inverse(pzz + r, m)
         k = pxz @ s_inv
         innovation = z - self.state[idx]
         angle_pos = _angle_positions(idx)
@@ -389,7 +401,7 @@ class Ukf(FilterBase):
         weighted = dz.T * self.w_cov
         pzz = weighted @ dz
         pxz = (dx.T * self.w_cov) @ dz
-        s_inv: F64 = np.linalg.inv(pzz + r)
+        s_inv = _inverse(pzz + r, m)
         k = pxz @ s_inv
         innovation = z - z_hat
         if has_angles:

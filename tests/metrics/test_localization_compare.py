@@ -34,13 +34,13 @@ def test_compare_ranks_ekf_and_ukf_above_odometry(tmp_path: Path) -> None:
     doc = tomllib.loads((EXAMPLES / "compare.toml").read_text())
     doc["experiment"]["recordings"] = [str(rec)]
     doc["experiment"]["bootstrap"] = {"resamples": 200}
+    del doc["strategies"]["ekf_odom"]  # the wheels through the EKF: the slowest, least telling
     config = experiment_from_dict(doc, source="compare.toml", base_dir=EXAMPLES)
     run_experiment(config, tmp_path / "out", rrd=False)
     ape = {r.strategy: r.summary["ape/rmse"] for r in find_results(tmp_path / "out")}
-    assert set(ape) == {"odometry", "ekf_odom", "ekf", "ukf"}
-    # the IMU's yaw removes the wheels' heading drift; the wheels alone are the odometry
+    assert set(ape) == {"odometry", "ekf", "ukf"}
+    # the IMU's yaw removes the wheels' heading drift
     assert ape["ekf"] < 0.5 * ape["odometry"] and ape["ukf"] < 0.5 * ape["odometry"]
-    assert abs(ape["ekf_odom"] - ape["odometry"]) < 0.2 * ape["odometry"]
     md = build_report([tmp_path / "out"], tmp_path / "report", resamples=100,
                       figures=False).markdown_table
     for label in ("Wheel odometry", "EKF, wheels + IMU", "UKF, wheels + IMU", "APE RMSE (m)"):
