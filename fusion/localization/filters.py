@@ -288,9 +288,10 @@ class Ekf(FilterBase):
         self.state = self.state + k @ innovation
         # Joseph form (I - KH) P (I - KH)' + K R K' (H selects state rows); it keeps P
         # positive definite where the short form P - KHP loses it to rounding.
-        g = _EYE.copy()
-        g[:, idx] -= k
-        self.covariance = g @ p @ g.T + k @ r @ k.T
+        # (I - KH) P (I - KH)' in two factor steps without forming I - KH:
+        # A = P - K (HP), then A (I - KH)' = A - (A H') K'.
+        a = p - k @ p[idx, :]
+        self.covariance = a - a[:, idx] @ k.T + k @ r @ k.T
         self._wrap_state()
 
 
