@@ -4,7 +4,9 @@ Bind each input the parameter file configures (``odom0``, ``imu0``, ``pose0``, `
 to an ``every = true`` stream, so the module sees every message; the node's timer ticks at the
 file's ``frequency`` on the messages' log times, and each frame outputs the newest estimate as a
 ``Pose`` (world → base_link) and the state and its variances as ``Scalars``. The stream bound
-decides the topic; the file's topic names are not used here.
+decides the topic; the file's topic names are not used here. ``params_path`` is relative to the
+experiment file in ``compare`` (as every ``*_path`` parameter) and to the working folder in
+``run``.
 """
 
 from __future__ import annotations
