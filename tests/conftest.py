@@ -10,7 +10,10 @@ from pathlib import Path
 import pytest
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-SHARED_RECORDINGS = PROJECT_ROOT.parent / "shared" / "recordings"
+SHARED_RECORDINGS = Path(
+    os.environ.get("FUSION_REPLAY_SHARED", PROJECT_ROOT.parent / "shared")
+) / "recordings"
+"""``../shared/recordings``, or ``$FUSION_REPLAY_SHARED/recordings`` (a worktree elsewhere)."""
 SHIPPED_RECORDINGS = PROJECT_ROOT / "recordings"
 
 

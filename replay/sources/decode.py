@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from replay.errors import RecordingError, brief
 from replay.sources.base import Channel
+from replay.sources.columns import ColumnDecodeError, Plan, plan_for
 from replay.sources.ros1_backend import normalize_ros1_type
 from replay.sources.typestores import VISION_MSGS_ROS2, ros1_typestore, ros2_typestore
 from replay.sources.views import HOT_TYPES, LAZY_TYPES, Buffer, parser_for
@@ -142,6 +143,7 @@ class DecoderFactory:
         self.distro = distro
         self._store: Typestore | None = None
         self._cache: dict[int, ChannelDecoder] = {}
+        self._plans: dict[int, tuple[tuple[Plan, ...], bool]] = {}
 
     def for_channel(self, channel: Channel) -> ChannelDecoder:
         """The channel's decoder; a schema that cannot be used raises :class:`RecordingError`
@@ -232,8 +234,36 @@ class DecoderFactory:
 
         return ChannelDecoder(channel.topic, channel.msgtype, decode_pb, None, False)
 
-    def _build_ros(self, channel: Channel, *, ros1: bool) -> ChannelDecoder:
-        from rosbags.serde import SerdeError
+    def column_plans(self, channel: Channel) -> tuple[tuple[Plan, ...], bool]:
+        """The columnar plans of a channel's type, from the same definitions its per-message
+        decoder reads (the file's, then the distribution's where they differ), and whether it
+        is CDR; :class:`RecordingError` for an encoding or a type columns cannot read."""
+        if channel.encoding not in {"cdr", "ros1"}:
+            raise RecordingError(
+                self.path, f"topic {channel.topic}: columns read CDR and ROS1 messages only "
+                           f"(this topic's encoding is {channel.encoding or 'unknown'})")
+        cached = self._plans.get(channel.id)
+        if cached is not None:
+            return cached
+        ros1 = channel.encoding == "ros1"
+        store, fallback, msgtype = self._ros_store(channel, ros1=ros1)
+        plans: list[Plan] = []
+        try:
+            plans.append(plan_for(msgtype, store.fielddefs))
+            if store is not fallback and msgtype in fallback.fielddefs:
+                backup = plan_for(msgtype, fallback.fielddefs)
+                if backup != plans[0]:
+                    plans.append(backup)
+        except ColumnDecodeError as err:
+            if not plans:
+                raise RecordingError(self.path, f"topic {channel.topic}: {err.reason}") from None
+        cached = tuple(plans), not ros1
+        self._plans[channel.id] = cached
+        return cached
+
+    def _ros_store(self, channel: Channel, *, ros1: bool) -> tuple[Typestore, Typestore, str]:
+        """The store with the channel's type (from its schema, else the distribution's), the
+        distribution's store, and the type name."""
         from rosbags.typesys import TypesysError
 
         msgtype = normalize_ros1_type(channel.msgtype) if ros1 else channel.msgtype
@@ -256,6 +286,12 @@ class DecoderFactory:
                     "stores none and it is not a standard ROS type)",
                 )
             store = fallback
+        return store, fallback, msgtype
+
+    def _build_ros(self, channel: Channel, *, ros1: bool) -> ChannelDecoder:
+        from rosbags.serde import SerdeError
+
+        store, fallback, msgtype = self._ros_store(channel, ros1=ros1)
         fielddefs = store.fielddefs
         has_header = _stamped_header(fielddefs, msgtype)
         stamp = _header_stamp if has_header else None

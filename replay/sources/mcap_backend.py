@@ -33,6 +33,7 @@ import numpy as np
 from replay.errors import RecordingError
 from replay.progress import bytes_bar
 from replay.sources.base import BackendBase, Channel, RawItem, SalvageReport
+from replay.sources.columns import Batch
 from replay.sources.compression import decompress, decompress_prefix
 from replay.sources.files import file_size, open_binary, os_reason
 from replay.sources.mcap_records import (
@@ -470,6 +471,99 @@ class McapBackend(BackendBase):
         except struct.error:
             raise RecordingError(self.path, f"chunk at byte {chunk.offset}: a message record is "
                                             f"cut off{_HINT}", offset=chunk.offset) from None
+
+    # -- columnar reading ----------------------------------------------------------------------
+
+    def column_batches(
+        self,
+        channel_ids: frozenset[int],
+        start_ns: int | None,
+        end_ns: int | None,
+    ) -> Iterator[Batch] | None:
+        """The channels' messages chunk by chunk as :class:`~replay.sources.columns.Batch`es,
+        found through the chunks' message indexes (no record is parsed in Python); ``None``
+        where that cannot give the order ``raw_messages`` gives (no index, chunks without
+        message indexes, overlapping chunks, salvage)."""
+        if not self._indexed or self._salvage_mode:
+            return None
+        chunks = [
+            c for c in self._chunks
+            if (start_ns is None or c.end_ns >= start_ns)
+            and (end_ns is None or c.start_ns < end_ns)
+        ]
+        if any(not c.index_offsets or c.index_length <= 0 for c in chunks):
+            return None
+        chunks = [c for c in chunks if channel_ids & c.index_offsets.keys()]
+        if any(b.start_ns < a.end_ns for a, b in itertools.pairwise(chunks)):
+            return None
+        return self._column_batches(chunks, channel_ids, start_ns, end_ns)
+
+    def _column_batches(
+        self, chunks: list[ChunkIdx], channel_ids: frozenset[int], start_ns: int | None,
+        end_ns: int | None,
+    ) -> Iterator[Batch]:
+        for chunk in chunks:
+            try:
+                batch = self._chunk_batch(chunk, channel_ids, start_ns, end_ns)
+            except McapDamageError as err:
+                raise RecordingError(self.path, f"chunk at byte {chunk.offset}: {err.reason}"
+                                                f"{_HINT}", offset=chunk.offset) from None
+            if batch is not None:
+                yield batch
+
+    def _chunk_batch(
+        self, chunk: ChunkIdx, channel_ids: frozenset[int], start_ns: int | None,
+        end_ns: int | None,
+    ) -> Batch | None:
+        base = min(chunk.index_offsets.values())
+        stop = chunk.offset + chunk.length + chunk.index_length
+        if not chunk.offset + chunk.length <= base < stop <= len(self._buf):
+            raise McapDamageError(chunk.offset, "the chunk's message indexes lie outside the "
+                                                "file")
+        block = self._pread(base, stop - base)
+        times_parts, offset_parts = [], []
+        for cid in sorted(channel_ids & chunk.index_offsets.keys()):
+            at = chunk.index_offsets[cid] - base
+            if not 0 <= at <= len(block) - 15:
+                raise McapDamageError(base + at, "a message index record runs past its chunk's "
+                                                 "indexes")
+            op, length = REC.unpack_from(block, at)
+            (nbytes,) = U32.unpack_from(block, at + 11)
+            if op != OP_MESSAGE_INDEX or 6 + nbytes > length or at + 15 + nbytes > len(block):
+                raise McapDamageError(base + at, "not a message index record where the chunk "
+                                                 "index says one is")
+            entries = np.frombuffer(block, "<u8", nbytes // 16 * 2, at + 15).reshape(-1, 2)
+            times_parts.append(entries[:, 0])
+            offset_parts.append(entries[:, 1])
+        times = np.concatenate(times_parts).astype(np.int64)
+        offsets = np.concatenate(offset_parts).astype(np.int64)
+        keep = np.ones(len(times), bool)
+        if start_ns is not None:
+            keep &= times >= start_ns
+        if end_ns is not None:
+            keep &= times < end_ns
+        if not keep.all():
+            times, offsets = times[keep], offsets[keep]
+        if not len(times):
+            return None
+        order = np.lexsort((offsets, times))  # by log time, then file order (stable)
+        times, offsets = times[order], offsets[order]
+        content, _s, size = self._chunk_content(chunk.offset)
+        u8 = np.frombuffer(content, np.uint8)
+        if offsets.min() < 0 or offsets.max() + 9 + MSG.size > size:
+            raise McapDamageError(chunk.offset, "a message index entry points outside its chunk")
+        head = u8[offsets[:, None] + np.arange(9 + MSG.size)]
+        lengths = head[:, 1:9].copy().view("<u8").reshape(-1).astype(np.int64)
+        cids = head[:, 9:11].copy().view("<u2").reshape(-1)
+        logged = head[:, 15:23].copy().view("<u8").reshape(-1).astype(np.int64)
+        ends = offsets + 9 + lengths
+        bad = ((head[:, 0] != OP_MESSAGE) | (lengths < MSG.size) | (ends > size)
+               | ~np.isin(cids, list(channel_ids)) | (logged != times))
+        if bad.any():
+            at = int(offsets[int(np.argmax(bad))])
+            raise McapDamageError(chunk.offset, f"the message index disagrees with the record at "
+                                                f"chunk data byte {at}")
+        return Batch(buf=content, starts=offsets + 9 + MSG.size, ends=ends, log_time_ns=times)
 
     # -- sequential reading (no summary, or salvage) -------------------------------------------
 

@@ -21,6 +21,15 @@ from replay.sources.base import (
     TopicInfo,
     make_message,
 )
+from replay.sources.columns import (
+    Batch,
+    ColumnDecodeError,
+    Columns,
+    Plan,
+    batches_of,
+    concat_columns,
+    decode_batch,
+)
 from replay.sources.decode import ChannelDecoder, DecoderFactory
 from replay.sources.files import file_size, open_binary, os_reason, read_head
 from replay.sources.mcap_backend import MAGIC as MCAP_MAGIC
@@ -276,6 +285,48 @@ class Recording:
             return streams[0]
         return heapq.merge(*streams, key=lambda m: m.log_time_ns)
 
+    def batches(
+        self, topic: str, start: int | None = None, end: int | None = None
+    ) -> Iterator[Columns]:
+        """The messages of ``topic`` as :class:`~replay.sources.columns.Columns`, one batch
+        per MCAP chunk (or of up to 4,096 messages / 16 MiB from other storage), in the order
+        of :meth:`messages` (``start`` inclusive, ``end`` exclusive, ns). Memory is bounded by
+        a batch, not by the recording. CDR and ROS1 messages only."""
+        self.topic(topic)
+        holders = []
+        plans: list[tuple[tuple[Plan, ...], bool]] = []
+        for backend, factory in zip(self._backends, self._decoders, strict=True):
+            channels = [c for c in backend.channels if c.topic == topic]
+            if channels:
+                holders.append((backend, channels))
+                plans.extend(factory.column_plans(c) for c in channels)
+        candidates, cdr = plans[0]
+        path = holders[0][0].path
+        if any(p != plans[0] for p in plans[1:]):
+            raise RecordingError(self._label, f"topic {topic}: its channels define "
+                                              f"{candidates[0].msgtype} differently; read it "
+                                              "with messages()")
+        source: Iterator[Batch] | None = None
+        if len(holders) == 1:
+            backend, channels = holders[0]
+            columnar = getattr(backend, "column_batches", None)
+            if columnar is not None:
+                source = columnar(frozenset(c.id for c in channels), start, end)
+        if source is None:
+            source = batches_of((raw[1], raw[2]) for raw in self.raw_messages(topic, start, end))
+        report = holders[0][0].salvage if len(holders) == 1 and self.salvaging else None
+        chosen = list(candidates)
+        for batch in source:
+            yield from _decode_batch(chosen, batch, cdr=cdr, topic=topic, path=path,
+                                     report=report)
+
+    def columns(self, topic: str, start: int | None = None, end: int | None = None) -> Columns:
+        """All messages of ``topic`` in ``[start, end)`` as one
+        :class:`~replay.sources.columns.Columns` (:meth:`batches` joined)."""
+        info = self.topic(topic)
+        parts = list(self.batches(topic, start, end))
+        return concat_columns(parts, topic=topic, msgtype=info.msgtype)
+
     def decoder(self, topic: str) -> ChannelDecoder:
         """The decoder of a topic (of its first channel), e.g. to decode raw payloads."""
         self.topic(topic)
@@ -350,6 +401,43 @@ def _skipped(report: SalvageReport, payload: bytes | memoryview, err: RecordingE
     report.skipped_bytes += len(payload)
     report.reason = report.reason or err.reason
 
+
+
+def _decode_batch(plans: list[Plan], batch: Batch, *, cdr: bool, topic: str, path: str,
+                  report: SalvageReport | None) -> Iterator[Columns]:
+    """The batch's columns with the first plan that fits (as the per-message decoder, a
+    fallback definition once taken is kept: ``plans`` loses the ones before it); a message
+    that fits none raises naming the file, topic and log time or, salvaging, is skipped and
+    counted (the others are decoded one by one)."""
+    failure: ColumnDecodeError | None = None
+    for i, plan in enumerate(plans):
+        try:
+            columns = decode_batch(plan, batch, cdr=cdr, topic=topic)
+        except ColumnDecodeError as err:
+            failure = failure or err
+            continue
+        del plans[:i]
+        yield columns
+        return
+    failure = failure or ColumnDecodeError("no definition to read")
+    index = failure.message if failure.message is not None else 0
+    log_ns = int(batch.log_time_ns[index]) if len(batch.log_time_ns) else 0
+    error = RecordingError(path, f"topic {topic}: cannot decode the {plans[0].msgtype} "
+                                 f"message at log time {log_ns} ({failure.reason})")
+    if report is None:
+        raise error from None
+    for i in range(len(batch.starts)):
+        one = Batch(buf=batch.buf, starts=batch.starts[i : i + 1], ends=batch.ends[i : i + 1],
+                    log_time_ns=batch.log_time_ns[i : i + 1])
+        for plan in plans:
+            try:
+                yield decode_batch(plan, one, cdr=cdr, topic=topic)
+                break
+            except ColumnDecodeError as err:
+                reason = err.reason
+        else:
+            _skipped(report, memoryview(batch.buf)[int(one.starts[0]) : int(one.ends[0])],
+                     RecordingError(path, f"topic {topic}: {reason}"))
 
 
 def open_recording(paths: PathLike | Sequence[PathLike], *, salvage: bool = False) -> Recording:
