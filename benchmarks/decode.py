@@ -105,6 +105,18 @@ def ours_raw(path: Path) -> int:
     return n
 
 
+def ours_columns(path: Path) -> int:
+    """Every topic as column batches (a field read from each, as the others read the stamp)."""
+    from replay import open_recording
+
+    n = 0
+    with open_recording(path) as rec:
+        for topic in rec.topics:
+            for batch in rec.batches(topic.name):
+                n += int((batch.fields["header.stamp.sec"] > 0).sum())
+    return n
+
+
 def rosbags_decoded(path: Path) -> int:
     from rosbags.highlevel import AnyReader
 
@@ -163,21 +175,26 @@ def main() -> None:
                 ("rosbags raw read", rosbags_raw),
                 ("fusion-replay raw_messages()", ours_raw),
                 ("fusion-replay messages()", ours_decoded),
+                ("fusion-replay batches() (columns)", ours_columns),
             ):
                 secs, n = best_of(args.repeats, lambda f=func, p=path: f(p))
                 if n != count:
                     raise SystemExit(f"{name} read {n} messages of {count}")
                 results[name] = count / secs
             base = results["rosbags AnyReader+deserialize"]
+            raw = results["fusion-replay raw_messages()"]
             for name, rate in results.items():
-                rows.append((label, name, f"{rate:,.0f}", f"{rate / base:.2f}x"))
+                rows.append((label, name, f"{rate:,.0f}", f"{rate / base:.2f}x",
+                             f"{rate / raw:.0%}"))
         print()
-        print(table(rows, ("recording", "reader", "msg/s", "vs rosbags deserialize")))
+        print(table(rows, ("recording", "reader", "msg/s", "vs rosbags deserialize",
+                           "of our raw read")))
+        print("goals: columns >= 10x rosbags deserialize and >= 70% of our raw read")
 
         bench_dir = str(Path(__file__).resolve().parent)
         mem_rows = []
         for label, path in (("x1", scans), ("x10", long_scans)):
-            for func in ("ours_decoded", "rosbags_decoded"):
+            for func in ("ours_decoded", "ours_columns", "rosbags_decoded"):
                 code = MEMORY_CODE.format(bench=bench_dir, func=func, path=str(path))
                 peak, doc = child_peak_rss_mib(code)
                 size_mib = sum(f.stat().st_size for f in path.iterdir()) / 2**20

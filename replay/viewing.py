@@ -4,15 +4,22 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
 
 from replay.clocks import choose_timelines, clock_report, sample_clocks
 from replay.errors import RecordingError
 from replay.rerun_ids import application_id
-from replay.sources import Recording
+from replay.sources import Message, Recording, TopicInfo
 from replay.tf import StaticTransform
 from replay.tf_links import recording_tf_edges
+
+if TYPE_CHECKING:
+    from replay.rerun_sink import RerunSink
 
 __all__ = ["not_shown_line", "view_recording", "wait_for_ctrl_c"]
 
@@ -57,6 +64,7 @@ def view_recording(
     stamp_tolerance_s: float | None = None,
     attach: Sequence[StaticTransform] = (),
     cloud_stride: int = 1,
+    columnar: bool = True,
 ) -> str:
     """Log every message of ``rec`` (in log-time order); returns what to tell the user: notices
     (clocks, TF, what was not shown), one per line, then a one-line summary.
@@ -66,6 +74,11 @@ def view_recording(
     frames the tree does not link. ``timeline`` is ``log``, ``stamp`` or ``both``; ``None``
     picks ``log`` when header stamps look like sim time or disagree with the log times by more
     than ``stamp_tolerance_s``, else ``both``.
+
+    Into a file, topics of the types :meth:`RerunSink.log_columns` knows (scans, ranges, IMU,
+    ``/tf``) are read as column batches and sent whole (``columnar=False``: every message on its
+    own, the same ``.rrd`` content); the others message by message, on the same ``frame``
+    numbering (each message's position in the recording's log-time order).
 
     The ``.rrd`` is written under a temporary name and renamed when complete; Ctrl-C stops the
     logging and keeps what was logged (the ``.rrd`` is closed cleanly and says so). With
@@ -99,6 +112,7 @@ def view_recording(
             partial.unlink(missing_ok=True)
         raise
     interrupted = False
+    columnar_ok = columnar and not rec.salvaging
     try:
         if sink.needs_tf_tree or topics or start_ns is not None or end_ns is not None:
             # A live viewer links roots as it goes, and a part of the recording may lack the
@@ -109,8 +123,30 @@ def view_recording(
         with tqdm(total=total, unit="msg", desc="view", leave=False, disable=not progress or None
                   ) as bar:
             try:
-                messages = rec.messages(topics=topics, start=start_ns, end=end_ns)
-                for index, msg in enumerate(messages):
+                by_columns, ranks = _columnar_topics(rec, sink, selected, start_ns, end_ns,
+                                                     enabled=columnar_ok)
+                for info in by_columns:
+                    done = 0
+                    for batch in rec.batches(info.name, start_ns, end_ns):
+                        frames = ranks[info.name][done : done + len(batch)]
+                        done += len(batch)
+                        try:
+                            sink.log_columns(batch, frames)
+                        except RerunSinkError as err:
+                            raise RecordingError(", ".join(str(p) for p in rec.paths),
+                                                 str(err)) from err
+                        shown[info.name] += len(batch)
+                        bar.update(len(batch))
+                rest = [t.name for t in selected if t not in by_columns]
+                order: npt.NDArray[np.int64] | None = None
+                messages: Iterator[Message] = iter(())
+                if not by_columns:
+                    messages = rec.messages(topics=topics, start=start_ns, end=end_ns)
+                elif rest:
+                    order = np.sort(np.concatenate([ranks[t] for t in rest]))
+                    messages = rec.messages(topics=rest, start=start_ns, end=end_ns)
+                for position, msg in enumerate(messages):
+                    index = position if order is None else int(order[position])
                     sink.set_frame(index, stamp_ns=msg.stamp_ns, log_time_ns=msg.log_time_ns)
                     try:
                         logged = sink.log_message(msg)
@@ -154,6 +190,24 @@ def view_recording(
     if sink.serve_uri:
         text += f"; serving at {sink.serve_uri}"
     return "\n".join([*lines, text])
+
+
+def _columnar_topics(
+    rec: Recording, sink: RerunSink, selected: Sequence[TopicInfo], start_ns: int | None,
+    end_ns: int | None, *, enabled: bool,
+) -> tuple[list[TopicInfo], dict[str, npt.NDArray[np.int64]]]:
+    """The topics to log as columns, and every selected topic's message positions in the
+    log-time order (none where the recording's index cannot give them)."""
+    if not enabled:
+        return [], {}
+    picked = [t for t in selected if t.encoding in {"cdr", "ros1"} and t.count
+              and sink.can_log_columns(t.msgtype, t.name)]
+    if not picked:
+        return [], {}
+    ranks = rec.message_ranks([t.name for t in selected], start_ns, end_ns)
+    if ranks is None:
+        return [], {}
+    return picked, ranks
 
 
 def wait_for_ctrl_c(uri: str) -> None:

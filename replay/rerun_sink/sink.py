@@ -18,6 +18,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from replay.rerun_sink.blueprints import default_blueprint
+from replay.rerun_sink.columns import COLUMN_CONVERTERS
 from replay.rerun_sink.generic import show_generic
 from replay.rerun_sink.messages import MESSAGE_CONVERTERS, TF_TYPES
 from replay.rerun_sink.products import PRODUCT_CONVERTERS
@@ -36,6 +37,7 @@ from replay.rerun_sink.stream import (
     viewer_executable,
 )
 from replay.sources.base import Message
+from replay.sources.columns import Columns
 from replay.tf import StaticTransform
 from replay.tf_links import unlinked_frames, unlinked_warning
 
@@ -330,6 +332,41 @@ class RerunSink:
             out.current_topic = ""
         out.count(msg.msgtype)
         return True
+
+    def can_log_columns(self, msgtype: str, topic: str) -> bool:
+        """Whether :meth:`log_columns` draws ``msgtype`` here: a type with a columnar
+        converter, into a file only (a live viewer gets every message as it comes), and not
+        ``/tf_static`` (a handful of messages, logged static)."""
+        return (self._out.defer_roots and msgtype in COLUMN_CONVERTERS
+                and not topic.rstrip("/").endswith("tf_static"))
+
+    def log_columns(self, columns: Columns, frame_indices: npt.ArrayLike) -> int:
+        """Log a batch of one topic's messages (see :mod:`replay.rerun_sink.columns`), each at
+        its log time, stamp and ``frame_indices`` entry, with ``send_columns``: the same
+        entities and values as :meth:`log_message` for each message. Returns how many."""
+        if not self.can_log_columns(columns.msgtype, columns.topic):
+            raise RerunSinkError(f"{columns.topic} ({columns.msgtype}): no columnar converter "
+                                 "here; log its messages one by one")
+        out = self._out
+        frames = np.asarray(frame_indices, dtype=np.int64).reshape(-1)
+        if frames.shape[0] != len(columns):
+            raise RerunSinkError(f"{columns.topic}: {len(columns)} messages but "
+                                 f"{frames.shape[0]} frame indices")
+        if not len(columns):
+            return 0
+        entity = out.topic_entities.get(columns.topic)
+        if entity is None:
+            entity = out.topic_entities[columns.topic] = topic_entity(columns.topic)
+        out.current_topic = columns.topic
+        try:
+            COLUMN_CONVERTERS[columns.msgtype](out, columns, entity, frames)
+        except (AttributeError, TypeError, ValueError, IndexError, KeyError) as err:
+            raise RerunSinkError(f"{columns.topic} ({columns.msgtype}) at "
+                                 f"{int(columns.log_time_ns[0])} ns: cannot log: {err}") from err
+        finally:
+            out.current_topic = ""
+        out.counts[columns.msgtype] = out.counts.get(columns.msgtype, 0) + len(columns)
+        return len(columns)
 
     # -- series ----------------------------------------------------------------------------
 

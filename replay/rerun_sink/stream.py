@@ -37,6 +37,7 @@ __all__ = [
     "escape_path",
     "frame_entity",
     "join_path",
+    "strips_array",
     "topic_entity",
     "viewer_executable",
 ]
@@ -204,7 +205,7 @@ def _legend(entity: str, names: Sequence[str]) -> list[str]:
 # Buffered rows, sent with send_columns
 # --------------------------------------------------------------------------------------------
 
-def _strips_array(strips: Sequence[npt.ArrayLike]) -> Any:
+def strips_array(strips: Sequence[npt.ArrayLike]) -> Any:
     """Line strips as the Arrow array of Rerun's ``LineStrip3D`` component, built from one flat
     array (Rerun's own conversion walks every strip in Python)."""
     import pyarrow as pa  # type: ignore[import-untyped]
@@ -374,7 +375,7 @@ class SinkStream:
                 # shown instead of the view failing on an unreachable frame. A transform that
                 # arrives later replaces the link (see log_transform); frames still unlinked
                 # when the sink closes get a warning in the log view.
-                self._root(name)
+                self.root(name)
 
     def log_transform(
         self,
@@ -414,7 +415,7 @@ class SinkStream:
                      quaternion=np.array([quaternion], dtype=np.float64),
                      parent_frame=[parent], child_frame=[child])  # fmt: skip
         if child not in self.tf_parents:
-            self._frame_axes(child)
+            self.frame_axes(child)
         self.tf_parents[child] = parent
         if not static:
             self._tf_path(parent, child, translation_m)
@@ -426,9 +427,9 @@ class SinkStream:
             self.tf_rooted.discard(child)
         if not self.has_parent(parent) and parent not in self.tf_rooted:
             # A tree root: hang it below the entity root so that the default view shows it.
-            self._root(parent)
+            self.root(parent)
 
-    def _root(self, frame: str) -> None:
+    def root(self, frame: str) -> None:
         """Link ``frame`` to the entity root (static), now, or at :meth:`link_roots` when the
         roots are deferred (a file: only frames that never got a parent are linked)."""
         if self.defer_roots:
@@ -445,9 +446,9 @@ class SinkStream:
         self.defer_roots = False
         for frame in sorted(pending):
             if not self.has_parent(frame) and frame not in self.tf_rooted:
-                self._root(frame)
+                self.root(frame)
 
-    def _frame_axes(self, frame: str) -> None:
+    def frame_axes(self, frame: str) -> None:
         """The frame's axes (x red, y green, z blue, 0.2 m), once, at ``tf_axes/<frame>``."""
         length = FRAME_AXES_M
         self.stream.log(
@@ -575,7 +576,16 @@ class SinkStream:
         """A range sensor's cone along +x (collapsed to its apex, so not drawn, while the range
         is invalid). The triangles and colour are static, logged once per entity."""
         self.ensure_frame(entity, frame_id)
-        key = round(float(field_of_view_rad), 6)
+        cone = self.cone_shape(round(float(field_of_view_rad), 6))
+        tris = cone[1]
+        self.static_once(entity, "cone", lambda: rr.Mesh3D.from_fields(
+            triangle_indices=tris, albedo_factor=[80, 160, 255, 110]))  # fmt: skip
+        valid = math.isfinite(range_m) and range_m > 0.0
+        self.row(entity, rr.Mesh3D,
+                 vertex_positions=cone[0] * np.float32(range_m if valid else 0.0))
+
+    def cone_shape(self, key: float) -> tuple[F32, npt.NDArray[np.uint32]]:
+        """The unit cone (vertices, triangles) of field of view ``key`` (rad, 6 decimals)."""
         cone = self.cones.get(key)
         if cone is None:
             half = max(min(key / 2.0, 1.5), 1e-3)
@@ -588,12 +598,7 @@ class SinkStream:
             tris = np.stack([np.zeros_like(idx), idx, np.roll(idx, -1)], axis=-1)
             cone = (verts, tris)
             self.cones[key] = cone
-        tris = cone[1]
-        self.static_once(entity, "cone", lambda: rr.Mesh3D.from_fields(
-            triangle_indices=tris, albedo_factor=[80, 160, 255, 110]))  # fmt: skip
-        valid = math.isfinite(range_m) and range_m > 0.0
-        self.row(entity, rr.Mesh3D,
-                 vertex_positions=cone[0] * np.float32(range_m if valid else 0.0))
+        return cone
 
     def pose_marker(
         self,
@@ -757,7 +762,7 @@ class SinkStream:
             if isinstance(rows[0], np.ndarray) and all(isinstance(v, np.ndarray) for v in rows):
                 data: Any = np.concatenate(rows, axis=0)
             elif name == "strips":
-                data = _strips_array([st for v in rows for st in v])
+                data = strips_array([st for v in rows for st in v])
             else:
                 data = [item for v in rows for item in v]
             columns.extend(buf.archetype.columns(**{name: data}).partition(lengths))

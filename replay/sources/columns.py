@@ -99,17 +99,58 @@ class Strings:
         return list(dict.fromkeys(self.to_list()))
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
 class Ragged:
-    """``N`` variable-length arrays as one ``values`` array and ``offsets`` (``(N + 1,)``)."""
+    """``N`` variable-length arrays as one ``values`` array and ``offsets`` (``(N + 1,)``).
 
-    values: npt.NDArray[Any]
-    offsets: I64
+    Read from a batch, the arrays stay where they lie in the batch's buffer until ``values``
+    is first asked for (then they are copied together once): one array (``r[i]``) and
+    :meth:`as_2d` of evenly spaced rows of one length are views, no byte copied.
+    """
+
+    __slots__ = ("_dtype", "_source", "_values", "offsets")
+
+    def __init__(self, *, values: npt.NDArray[Any], offsets: I64) -> None:
+        self._values: npt.NDArray[Any] | None = values
+        self._dtype = values.dtype
+        self.offsets = offsets
+        self._source: tuple[U8, I64, I64] | None = None
+        """(buffer, row starts, row bytes) until the values are copied together."""
+
+    @classmethod
+    def over(cls, u8: U8, starts: I64, counts: I64, dtype: np.dtype[Any]) -> Ragged:
+        """The rows ``u8[starts[i]:]`` of ``counts[i]`` elements each, not yet copied."""
+        out = cls.__new__(cls)
+        out._values = None
+        out._dtype = dtype
+        offsets = np.zeros(len(counts) + 1, np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        out.offsets = offsets
+        out._source = (u8, starts, counts * dtype.itemsize)
+        return out
 
     def __len__(self) -> int:
         return len(self.offsets) - 1
 
+    @property
+    def dtype(self) -> np.dtype[Any]:
+        return self._dtype
+
+    @property
+    def values(self) -> npt.NDArray[Any]:
+        values = self._values
+        if values is None:
+            source = self._source
+            values = (np.zeros(0, self._dtype) if source is None
+                      else _gather(*source).view(self._dtype))
+            self._values = values
+        return values
+
     def __getitem__(self, i: int) -> npt.NDArray[Any]:
+        source = self._source
+        if self._values is None and source is not None:
+            start = int(source[1][i])
+            count = int(self.offsets[i + 1] - self.offsets[i])
+            return source[0][start : start + count * self._dtype.itemsize].view(self._dtype)
         return self.values[self.offsets[i] : self.offsets[i + 1]]
 
     @property
@@ -117,14 +158,57 @@ class Ragged:
         return np.diff(self.offsets)
 
     def as_2d(self) -> npt.NDArray[Any] | None:
-        """``(N, k)`` when every array has the same length ``k``, else ``None``."""
+        """``(N, k)`` when every array has the same length ``k`` (a view of the buffer where
+        the rows are evenly spaced), else ``None``."""
         n = len(self)
         if n == 0:
-            return self.values.reshape(0, 0)
+            return np.zeros((0, 0), self._dtype)
         k = int(self.offsets[1] - self.offsets[0])
         if int(self.offsets[-1]) != n * k or not (np.diff(self.offsets) == k).all():
             return None
+        source = self._source
+        if self._values is None and source is not None:
+            u8, starts, _nbytes = source
+            size = k * self._dtype.itemsize
+            if _evenly_spaced(starts, size):
+                step = int(starts[1] - starts[0]) if n > 1 else size
+                view: npt.NDArray[Any] = np.ndarray(
+                    (n, k), self._dtype, buffer=u8, offset=int(starts[0]),
+                    strides=(step, self._dtype.itemsize))
+                return view
         return self.values.reshape(n, k)
+
+
+def _evenly_spaced(pos: I64, nbytes: int) -> bool:
+    """Positions one step apart, rows of ``nbytes`` not overlapping."""
+    if len(pos) < 2:
+        return True
+    step = int(pos[1] - pos[0])
+    return step >= nbytes and bool((np.diff(pos) == step).all())
+
+
+def _gather(u8: U8, starts: I64, lengths: I64) -> U8:
+    """The bytes ``u8[starts[i] : starts[i] + lengths[i]]`` of every row, concatenated."""
+    m = len(starts)
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, np.uint8)
+    if m == 1:
+        return u8[int(starts[0]) : int(starts[0]) + total]
+    if total <= 64 * m:
+        index = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+        index += np.arange(total)
+        picked: U8 = u8[index]
+        return picked
+    k = int(lengths[0])
+    if (lengths == k).all() and _evenly_spaced(starts, k):
+        step = int(starts[1] - starts[0])
+        rows: U8 = np.ndarray((m, k), np.uint8, buffer=u8, offset=int(starts[0]),
+                              strides=(step, 1))
+        return np.ascontiguousarray(rows).reshape(-1)
+    joined: U8 = np.concatenate([u8[a : a + n] for a, n in zip(starts.tolist(),
+                                                               lengths.tolist(), strict=True)])
+    return joined
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -380,23 +464,7 @@ class _Run:
         return self.rows(pos, size).view(record).reshape(-1)
 
     def ragged(self, starts: I64, lengths: I64) -> U8:
-        """The bytes ``[starts[i], starts[i] + lengths[i])`` of every row, concatenated."""
-        m = len(starts)
-        total = int(lengths.sum())
-        if total == 0:
-            return np.zeros(0, np.uint8)
-        k = int(lengths[0])
-        if (lengths == k).all() and self.rows_are_strided(starts, k):
-            return np.ascontiguousarray(self.rows(starts, k)).reshape(-1)
-        if total <= 64 * m:
-            index = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
-            index += np.arange(total)
-            picked: U8 = self.u8[index]
-            return picked
-        u8 = self.u8
-        joined: U8 = np.concatenate([u8[a : a + n] for a, n in zip(starts.tolist(),
-                                                                   lengths.tolist(), strict=True)])
-        return joined
+        return _gather(self.u8, starts, lengths)
 
     @staticmethod
     def rows_are_strided(pos: I64, nbytes: int) -> bool:
@@ -443,12 +511,8 @@ class _Run:
                 nbytes = count * dt.itemsize
                 self.check(level, nbytes)
                 if out is not None:
-                    values = self.ragged(level.pos, nbytes).view(dt)
-                    if op.dtype == _BOOL:
-                        values = values.astype(bool)
-                    offsets = np.zeros(len(count) + 1, np.int64)
-                    np.cumsum(count, out=offsets[1:])
-                    out[op.path] = Ragged(values=values, offsets=offsets)
+                    out[op.path] = Ragged.over(self.u8, level.pos, count,
+                                               np.dtype(bool) if op.dtype == _BOOL else dt)
                 level.pos = level.pos + nbytes
             else:
                 self.messages(op, level, out, lists)

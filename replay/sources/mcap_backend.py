@@ -29,6 +29,7 @@ from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from replay.errors import RecordingError
 from replay.progress import bytes_bar
@@ -484,6 +485,16 @@ class McapBackend(BackendBase):
         found through the chunks' message indexes (no record is parsed in Python); ``None``
         where that cannot give the order ``raw_messages`` gives (no index, chunks without
         message indexes, overlapping chunks, salvage)."""
+        chunks = self._column_chunks(channel_ids, start_ns, end_ns)
+        if chunks is None:
+            return None
+        return self._column_batches(chunks, channel_ids, start_ns, end_ns)
+
+    def _column_chunks(
+        self, channel_ids: frozenset[int], start_ns: int | None, end_ns: int | None,
+    ) -> list[ChunkIdx] | None:
+        """The chunks holding the channels' messages in the range, in reading order; ``None``
+        where their message indexes cannot give ``raw_messages``' order."""
         if not self._indexed or self._salvage_mode:
             return None
         chunks = [
@@ -496,7 +507,7 @@ class McapBackend(BackendBase):
         chunks = [c for c in chunks if channel_ids & c.index_offsets.keys()]
         if any(b.start_ns < a.end_ns for a, b in itertools.pairwise(chunks)):
             return None
-        return self._column_batches(chunks, channel_ids, start_ns, end_ns)
+        return chunks
 
     def _column_batches(
         self, chunks: list[ChunkIdx], channel_ids: frozenset[int], start_ns: int | None,
@@ -511,17 +522,19 @@ class McapBackend(BackendBase):
             if batch is not None:
                 yield batch
 
-    def _chunk_batch(
+    def _index_entries(
         self, chunk: ChunkIdx, channel_ids: frozenset[int], start_ns: int | None,
         end_ns: int | None,
-    ) -> Batch | None:
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """(channel ids, log times, record offsets in the decompressed chunk) of the chunk's
+        messages on ``channel_ids`` in ``[start_ns, end_ns)``, from its message indexes."""
         base = min(chunk.index_offsets.values())
         stop = chunk.offset + chunk.length + chunk.index_length
         if not chunk.offset + chunk.length <= base < stop <= len(self._buf):
             raise McapDamageError(chunk.offset, "the chunk's message indexes lie outside the "
                                                 "file")
         block = self._pread(base, stop - base)
-        times_parts, offset_parts = [], []
+        cid_parts, times_parts, offset_parts = [], [], []
         for cid in sorted(channel_ids & chunk.index_offsets.keys()):
             at = chunk.index_offsets[cid] - base
             if not 0 <= at <= len(block) - 15:
@@ -535,6 +548,11 @@ class McapBackend(BackendBase):
             entries = np.frombuffer(block, "<u8", nbytes // 16 * 2, at + 15).reshape(-1, 2)
             times_parts.append(entries[:, 0])
             offset_parts.append(entries[:, 1])
+            cid_parts.append(np.full(len(entries), cid, np.int64))
+        if not cid_parts:
+            empty = np.zeros(0, np.int64)
+            return empty, empty, empty
+        cids = np.concatenate(cid_parts)
         times = np.concatenate(times_parts).astype(np.int64)
         offsets = np.concatenate(offset_parts).astype(np.int64)
         keep = np.ones(len(times), bool)
@@ -543,7 +561,37 @@ class McapBackend(BackendBase):
         if end_ns is not None:
             keep &= times < end_ns
         if not keep.all():
-            times, offsets = times[keep], offsets[keep]
+            cids, times, offsets = cids[keep], times[keep], offsets[keep]
+        return cids, times, offsets
+
+    def message_order(
+        self, channel_ids: frozenset[int], start_ns: int | None, end_ns: int | None,
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None:
+        """The channel of every message on ``channel_ids`` in ``[start_ns, end_ns)`` in the
+        order ``raw_messages`` yields them, and their log times, from the message indexes
+        alone (no chunk is read); ``None`` where :meth:`column_batches` is."""
+        chunks = self._column_chunks(channel_ids, start_ns, end_ns)
+        if chunks is None:
+            return None
+        cid_parts, time_parts = [], []
+        for chunk in chunks:
+            try:
+                cids, times, offsets = self._index_entries(chunk, channel_ids, start_ns, end_ns)
+            except McapDamageError as err:
+                raise RecordingError(self.path, f"chunk at byte {chunk.offset}: {err.reason}"
+                                                f"{_HINT}", offset=chunk.offset) from None
+            order = np.lexsort((offsets, times))
+            cid_parts.append(cids[order])
+            time_parts.append(times[order])
+        if not cid_parts:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.concatenate(cid_parts), np.concatenate(time_parts)
+
+    def _chunk_batch(
+        self, chunk: ChunkIdx, channel_ids: frozenset[int], start_ns: int | None,
+        end_ns: int | None,
+    ) -> Batch | None:
+        _cids, times, offsets = self._index_entries(chunk, channel_ids, start_ns, end_ns)
         if not len(times):
             return None
         order = np.lexsort((offsets, times))  # by log time, then file order (stable)

@@ -10,6 +10,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
+
 from replay.errors import RecordingError, TopicNotFoundError, brief
 from replay.sources.base import (
     Channel,
@@ -319,6 +322,33 @@ class Recording:
         for batch in source:
             yield from _decode_batch(chosen, batch, cdr=cdr, topic=topic, path=path,
                                      report=report)
+
+    def message_ranks(
+        self, topics: Sequence[str], start: int | None = None, end: int | None = None
+    ) -> dict[str, npt.NDArray[np.int64]] | None:
+        """For each of ``topics``, the position of each of its messages in
+        ``messages(topics, start, end)`` (as ``enumerate`` would count them), from the MCAP
+        message indexes alone; ``None`` where those cannot tell (several files, no index,
+        overlapping chunks, salvage)."""
+        if len(self._backends) != 1 or not topics:
+            return None
+        backend = self._backends[0]
+        order_of = getattr(backend, "message_order", None)
+        if order_of is None:
+            return None
+        wanted = set(topics)
+        for name in wanted:
+            self.topic(name)
+        ids = {c.id: c.topic for c in backend.channels if c.topic in wanted}
+        found = order_of(frozenset(ids), start, end)
+        if found is None:
+            return None
+        cids, _times = found
+        out: dict[str, npt.NDArray[np.int64]] = {}
+        for name in topics:
+            mine = [cid for cid, topic in ids.items() if topic == name]
+            out[name] = np.flatnonzero(np.isin(cids, mine)).astype(np.int64)
+        return out
 
     def columns(self, topic: str, start: int | None = None, end: int | None = None) -> Columns:
         """All messages of ``topic`` in ``[start, end)`` as one

@@ -204,7 +204,8 @@ def _write_all_types(path: Path, *, ros1: bool) -> None:
                          t["geometry_msgs/msg/PoseStamped"](header=header(ns, frame), pose=pose(i)))
             transforms = [
                 t["geometry_msgs/msg/TransformStamped"](
-                    header=header(ns + k, "map"[: k + 1]), child_frame_id=f"c{k}" * (i % 3),
+                    header=header(ns + k, "map"[: k + 1]),
+                    child_frame_id=f"c{k}" + "x" * (i % 3),
                     transform=t["geometry_msgs/msg/Transform"](translation=vec(k, i, 0),
                                                                rotation=quat(0.6)))
                 for k in range(i % 4)
