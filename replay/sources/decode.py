@@ -144,6 +144,7 @@ class DecoderFactory:
         self._store: Typestore | None = None
         self._cache: dict[int, ChannelDecoder] = {}
         self._plans: dict[int, tuple[tuple[Plan, ...], bool]] = {}
+        self._stores: dict[int, tuple[Typestore, Typestore, str]] = {}
 
     def for_channel(self, channel: Channel) -> ChannelDecoder:
         """The channel's decoder; a schema that cannot be used raises :class:`RecordingError`
@@ -263,7 +264,13 @@ class DecoderFactory:
 
     def _ros_store(self, channel: Channel, *, ros1: bool) -> tuple[Typestore, Typestore, str]:
         """The store with the channel's type (from its schema, else the distribution's), the
-        distribution's store, and the type name."""
+        distribution's store, and the type name (built once per channel)."""
+        cached = self._stores.get(channel.id)
+        if cached is None:
+            cached = self._stores[channel.id] = self._find_store(channel, ros1=ros1)
+        return cached
+
+    def _find_store(self, channel: Channel, *, ros1: bool) -> tuple[Typestore, Typestore, str]:
         from rosbags.typesys import TypesysError
 
         msgtype = normalize_ros1_type(channel.msgtype) if ros1 else channel.msgtype
