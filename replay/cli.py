@@ -29,6 +29,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "filter": ("replay.everyday", "filter_cmd",
                "Copy topics and a time range into a new recording (schemas kept)."),
     "reindex": ("replay.everyday", "reindex", "Rebuild the index of a damaged recording."),
+    "export": ("replay.topic_table", "export",
+               "Write one topic as a table (Parquet or CSV), one row per message."),
     "modules": ("replay.modules_cli", "modules",
                 "List the registered modules: inputs, outputs, parameters."),
     "simulate": ("replay.simulate.cli", "simulate", "Generate recordings with the simulators."),
