@@ -1,11 +1,15 @@
 """``fusion-replay view X.mcap --rrd out.rrd`` beside Rerun's own ``rerun mcap convert``.
 
 Whole processes as a user runs them (start-up, reading, writing the ``.rrd``), side by side in
-one run on one generated recording: the simulated indoor robot (``fusion-replay simulate
-indoor``, ROS2 MCAP: scans, depth clouds, sonars, odometry, ground truth, TF) for 300 s, about
-54,000 messages. The best of ``--repeats`` runs of each; the ratio is ours over Rerun's.
+one run: the simulated indoor robot (``fusion-replay simulate indoor``, ROS2 MCAP: scans, depth
+clouds, sonars, odometry, ground truth, TF) for ``--duration-s`` (300 s: about 54,000
+messages), the shipped ``recordings/indoor_test.mcap`` and the shared MCAPs (``--shared``).
+Three rows per recording: Rerun's converter, ``view`` (scans, ranges, IMU and ``/tf`` sent
+as columns), and ``view`` logging every message on its own (``view_recording(...,
+columnar=False)``, what ``view`` did before columns). Wall and CPU (user + system) time of
+each child process, best of ``--repeats``; the ratios are ours over Rerun's.
 
-    .venv/bin/python benchmarks/view.py [--duration-s 300] [--repeats 2] [--recording X.mcap]
+    .venv/bin/python benchmarks/view.py [--duration-s 300] [--repeats 2] [--shared DIR]
 
 Rerun's converter shows what its MCAP layers know (ROS2 CDR messages of common types, raw
 schemas and channels); ``view`` adds what it is for: ROS1 bags and sqlite3 bags too, the TF tree
@@ -16,6 +20,7 @@ ellipsoids, cones, plots by unit and the blueprint.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 import sys
@@ -29,18 +34,32 @@ from _common import table
 BIN = Path(sys.executable).parent
 
 
-def _run(cmd: list[str]) -> float:
-    """Wall time of one whole process (its output kept for a failure)."""
+PER_MESSAGE = (
+    "import sys; from pathlib import Path; from replay import open_recording; "
+    "from replay.viewing import view_recording; "
+    "rec = open_recording(sys.argv[1]); "
+    "print(view_recording(rec, rrd_path=Path(sys.argv[2]), progress=False, columnar=False))"
+)
+
+
+def _run(cmd: list[str]) -> tuple[float, float]:
+    """Wall and CPU (user + system) time of one whole process (its output kept for a
+    failure)."""
+    before = os.times()
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t0
+    after = os.times()
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
-    return wall
+    cpu = (after.children_user - before.children_user) + (
+        after.children_system - before.children_system)
+    return wall, cpu
 
 
-def _best(repeats: int, cmd: list[str]) -> float:
-    return min(_run(cmd) for _ in range(repeats))
+def _best(repeats: int, cmd: list[str]) -> tuple[float, float]:
+    runs = [_run(cmd) for _ in range(repeats)]
+    return min(r[0] for r in runs), min(r[1] for r in runs)
 
 
 def _messages(path: Path) -> int:
@@ -50,42 +69,64 @@ def _messages(path: Path) -> int:
         return sum(t.count for t in rec.topics)
 
 
+def _compare(rec: Path, work: Path, repeats: int) -> list[tuple[str, ...]]:
+    n = _messages(rec)
+    size_mb = rec.stat().st_size / 1e6
+    ours, fast, theirs = work / "view.rrd", work / "view-columns.rrd", work / "rerun.rrd"
+    commands = (
+        ("rerun mcap convert", [str(BIN / "rerun"), "mcap", "convert", str(rec), "-o",
+                                str(theirs)], theirs),
+        ("fusion-replay view (columns)", [str(BIN / "fusion-replay"), "view", str(rec),
+                                          "--rrd", str(fast)], fast),
+        ("view, every message on its own", [sys.executable, "-c", PER_MESSAGE, str(rec),
+                                            str(ours)], ours),
+    )
+    rows = []
+    base: tuple[float, float] | None = None
+    for label, cmd, out in commands:
+        wall, cpu = _best(repeats, cmd)
+        if base is None:
+            base = (wall, cpu)
+        rows.append((f"{rec.name} ({n:,} msg, {size_mb:.1f} MB)", label, f"{wall:.2f}",
+                     f"{cpu:.2f}", f"{wall / base[0]:.2f}x", f"{cpu / max(base[1], 1e-3):.2f}x",
+                     f"{out.stat().st_size / 1e6:.1f}"))
+        out.unlink()
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--duration-s", type=float, default=300.0)
     parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument("--recording", type=Path, default=None,
-                        help="Use this recording instead of generating one.")
+    parser.add_argument("--recording", type=Path, action="append", default=[],
+                        help="Also compare on this MCAP (repeatable).")
+    parser.add_argument("--shared", type=Path, default=None,
+                        help="The shared recordings folder: compare on its ROS2 MCAPs too.")
     parser.add_argument("--workdir", type=Path, default=None)
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="fr-bench-view-", dir=args.workdir))
     try:
-        rec = args.recording
-        if rec is None:
+        recordings = list(args.recording)
+        shipped = Path(__file__).resolve().parents[1] / "recordings" / "indoor_test.mcap"
+        if shipped.exists():
+            recordings.append(shipped)
+        if args.shared is not None:
+            recordings.extend(sorted((args.shared / "ros2").rglob("*.mcap")))
+        if args.duration_s > 0:
             rec = work / "indoor.mcap"
             t0 = time.perf_counter()
             _run([str(BIN / "fusion-replay"), "simulate", "indoor", "--layout", "test",
                   "--duration-s", str(args.duration_s), "--out", str(rec)])
             print(f"generated {rec.name} ({args.duration_s:g} s simulated) in "
                   f"{time.perf_counter() - t0:.1f} s", flush=True)
-        n = _messages(rec)
-        size_mb = rec.stat().st_size / 1e6
-        print(f"recording: {n:,} messages, {size_mb:.1f} MB", flush=True)
-        ours, theirs = work / "view.rrd", work / "rerun.rrd"
-        view_cmd = [str(BIN / "fusion-replay"), "view", str(rec), "--rrd", str(ours)]
-        rerun_cmd = [str(BIN / "rerun"), "mcap", "convert", str(rec), "-o", str(theirs)]
+            recordings.append(rec)
         rows = []
-        results = []
-        for label, cmd, out in (("rerun mcap convert X.mcap -o out.rrd", rerun_cmd, theirs),
-                                ("fusion-replay view X.mcap --rrd out.rrd", view_cmd, ours)):
-            wall = _best(args.repeats, cmd)
-            results.append(wall)
-            rows.append((label, f"{wall:.2f}", f"{n / wall:,.0f}",
-                         f"{out.stat().st_size / 1e6:.1f}"))
-        ratio = results[1] / results[0]
+        for rec in recordings:
+            rows.extend(_compare(rec, work, args.repeats))
         print()
-        print(table(rows, ("whole process", "wall s", "messages/s", ".rrd MB")))
-        print(f"view / rerun's converter: {ratio:.2f}x the wall time (goal: at most 2x)")
+        print(table(rows, ("recording", "whole process", "wall s", "CPU s", "wall vs rerun",
+                           "CPU vs rerun", ".rrd MB")))
+        print("goal: view at most 1.0x rerun mcap convert's wall time")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

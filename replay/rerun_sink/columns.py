@@ -19,6 +19,7 @@ import rerun as rr
 
 from replay.rerun_sink.stream import (
     TF_PATH_MIN_M,
+    TRAJECTORY,
     TIMELINE_FRAME,
     TIMELINE_LOG_TIME,
     TIMELINE_STAMP,
@@ -263,10 +264,131 @@ def _tf_paths(out: SinkStream, child: str, parent: str, points: F64, log_ns: I64
     out.recording.send_columns(path, indexes=indexes, columns=columns)
 
 
+def _poses(out: SinkStream, cols: Columns, entity: str, frames: I64, prefix: str,
+           covariance: str | None) -> None:
+    """``pose_marker`` + ``trajectory`` (+ the covariance ellipsoid) of every message."""
+    frame_ids = cols["header.frame_id"].to_list()
+    _frames_at(out, entity, frame_ids, cols, frames)
+    position = np.stack([cols[f"{prefix}.position.{a}"].astype(np.float64) for a in "xyz"],
+                        axis=1)
+    x, y, z, w = (cols[f"{prefix}.orientation.{a}"].astype(np.float64) for a in "xyzw")
+    n = x * x + y * y + z * z + w * w
+    flat = n < 1e-12
+    s = 2.0 / np.where(flat, 1.0, n)
+    heading = np.stack([np.where(flat, 1.0, 1.0 - s * (y * y + z * z)),
+                        np.where(flat, 0.0, s * (x * y + z * w)),
+                        np.where(flat, 0.0, s * (x * z - y * w))], axis=1)
+    indexes = _indexes(out, cols.log_time_ns, cols.stamp_ns, frames)
+    ones = np.ones(len(cols), np.int64)
+    _send(out, entity, rr.Points3D, indexes, ones, positions=position)
+    _send(out, entity, rr.Arrows3D, indexes, ones, origins=position, vectors=heading * 0.3)
+    if len(set(frame_ids)) == 1:
+        _trajectory(out, entity, frame_ids[0], position, cols, frames)
+    else:
+        for i, frame_id in enumerate(frame_ids):
+            out.set_times(log_time_ns=int(cols.log_time_ns[i]), stamp_ns=int(cols.stamp_ns[i]),
+                          frame_index=int(frames[i]))
+            out.trajectory(entity, frame_id=frame_id, position_m=position[i].tolist())
+    if covariance is not None:
+        _ellipsoids(out, entity, frame_ids, position, cols[covariance], cols, frames)
+
+
+def _trajectory(out: SinkStream, entity: str, frame_id: str, points: F64, cols: Columns,
+                frames: I64) -> None:
+    """``SinkStream.trajectory`` for every row (one frame): a segment from the previous
+    finite position to each finite one."""
+    path = f"{entity}/{TRAJECTORY}"
+    finite = np.flatnonzero(np.isfinite(points).all(axis=1))
+    if not len(finite):
+        return
+    key = f"{path}@{frame_id}"
+    prev = out.trails.get(key)
+    last = points[finite[-1]].tolist()
+    out.trails[key] = (last[0], last[1], last[2])
+    i0 = int(finite[0])
+    out.set_times(log_time_ns=int(cols.log_time_ns[i0]), stamp_ns=int(cols.stamp_ns[i0]),
+                  frame_index=int(frames[i0]))
+    out.ensure_frame(path, frame_id)
+    out.trajectory_entities.add(path)
+    chain = points[finite]
+    if prev is None:
+        if len(finite) == 1:
+            return
+        finite = finite[1:]
+    else:
+        chain = np.vstack([np.asarray(prev, dtype=np.float64)[None, :], chain])
+    out.static_once(path, "trail", lambda: rr.LineStrips3D.from_fields(
+        colors=[(255, 190, 40)], radii=rr.Radius.ui_points(2.0)))  # fmt: skip
+    segments = np.stack([chain[:-1], chain[1:]], axis=1)
+    columns = rr.LineStrips3D.columns(strips=strips_array(list(segments))).partition(
+        np.ones(len(finite), np.int64))
+    out.recording.send_columns(path, indexes=_indexes(
+        out, cols.log_time_ns[finite], cols.stamp_ns[finite], frames[finite]), columns=columns)
+
+
+def _ellipsoids(out: SinkStream, entity: str, frame_ids: list[str], centers: F64,
+                covariances: npt.NDArray[np.float64], cols: Columns, frames: I64) -> None:
+    from replay.rerun_sink.draw import ELLIPSOID_CACHE, ellipsoid_shape
+
+    cov = np.ascontiguousarray(covariances, dtype=np.float64)
+    shapes = []
+    keep = []
+    for i in range(len(cov)):
+        key = (cov[i].tobytes(), 1.0)
+        if key in out.ellipsoids:
+            shape = out.ellipsoids[key]
+        else:
+            shape = ellipsoid_shape(cov[i], 1.0)
+            if len(out.ellipsoids) >= ELLIPSOID_CACHE:
+                out.ellipsoids.clear()
+            out.ellipsoids[key] = shape
+        if shape is not None:
+            shapes.append(shape)
+            keep.append(i)
+    if not keep:
+        return
+    rows = np.asarray(keep)
+    path = f"{entity}/covariance"
+    stamps = cols.stamp_ns
+    last = None
+    for i in keep:
+        if frame_ids[i] != last:
+            last = frame_ids[i]
+            out.set_times(log_time_ns=int(cols.log_time_ns[i]), stamp_ns=int(stamps[i]),
+                          frame_index=int(frames[i]))
+            out.ensure_frame(path, frame_ids[i])
+    out.static_once(path, "ellipsoid 1", lambda: rr.Ellipsoids3D.from_fields(
+        colors=[(120, 200, 255, 90)], fill_mode=rr.components.FillMode.Solid,
+        labels=["1σ"], show_labels=False))  # fmt: skip
+    _send(out, path, rr.Ellipsoids3D,
+          _indexes(out, cols.log_time_ns[rows], stamps[rows], frames[rows]),
+          np.ones(len(rows), np.int64), centers=centers[rows],
+          half_sizes=np.concatenate([h for h, _q in shapes]),
+          quaternions=np.concatenate([q for _h, q in shapes]))
+
+
+def _pose_stamped(out: SinkStream, cols: Columns, entity: str, frames: I64) -> None:
+    _poses(out, cols, entity, frames, "pose", None)
+
+
+def _odometry(out: SinkStream, cols: Columns, entity: str, frames: I64) -> None:
+    _poses(out, cols, entity, frames, "pose.pose", "pose.covariance")
+    indexes = _indexes(out, cols.log_time_ns, cols.stamp_ns, frames)
+    for name, field, axes in (("twist_linear_m_s", "twist.twist.linear", ("vx", "vy", "vz")),
+                              ("twist_angular_rad_s", "twist.twist.angular",
+                               ("wx", "wy", "wz"))):
+        values = np.stack([cols[f"{field}.{a}"].astype(np.float64) for a in "xyz"], axis=1)
+        series = f"{entity}/{name}"
+        out.series_entities.setdefault(series, 3)
+        out.send_scalars(series, indexes, values, axes)
+
+
 COLUMN_CONVERTERS: Mapping[str, ColumnConverter] = {
     "sensor_msgs/msg/LaserScan": _laser_scans,
     "sensor_msgs/msg/Range": _ranges,
     "sensor_msgs/msg/Imu": _imus,
+    "geometry_msgs/msg/PoseStamped": _pose_stamped,
+    "nav_msgs/msg/Odometry": _odometry,
     "tf2_msgs/msg/TFMessage": _transforms,
     "tf/msg/tfMessage": _transforms,
 }

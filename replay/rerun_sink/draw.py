@@ -55,7 +55,7 @@ def covariance_ellipsoid(
     if key in out.ellipsoids:  # drivers often repeat their covariance
         shape = out.ellipsoids[key]
     else:
-        shape = _ellipsoid(cov, sigma)
+        shape = ellipsoid_shape(cov, sigma)
         if len(out.ellipsoids) >= ELLIPSOID_CACHE:
             out.ellipsoids.clear()
         out.ellipsoids[key] = shape
@@ -72,7 +72,7 @@ def covariance_ellipsoid(
             half_sizes=half, quaternions=quaternion)  # fmt: skip
 
 
-def _ellipsoid(cov: F64, sigma: float) -> tuple[F64, F64] | None:
+def ellipsoid_shape(cov: F64, sigma: float) -> tuple[F64, F64] | None:
     """Half sizes ``(1, 3)`` and quaternion ``(1, 4)`` of the ``sigma`` ellipsoid of the
     position part of a flat 6×6 or 3×3 covariance; ``None`` when there is nothing to draw."""
     if cov.size == 36:
