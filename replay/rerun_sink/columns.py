@@ -19,10 +19,10 @@ import rerun as rr
 
 from replay.rerun_sink.stream import (
     TF_PATH_MIN_M,
-    TRAJECTORY,
     TIMELINE_FRAME,
     TIMELINE_LOG_TIME,
     TIMELINE_STAMP,
+    TRAJECTORY,
     RerunSinkError,
     SinkStream,
     frame_entity,
