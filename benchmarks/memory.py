@@ -53,7 +53,8 @@ def write_big(path: Path, seed: Path, size_bytes: int) -> tuple[int, float]:
         n = 0
         copy = 0
         next_image = start
-        while path.stat().st_size < size_bytes:
+        written = 0
+        while written < size_bytes:
             shift = copy * span
             for topic, log_ns, data in raws:
                 if copy and topic.endswith("tf_static"):
@@ -71,8 +72,10 @@ def write_big(path: Path, seed: Path, size_bytes: int) -> tuple[int, float]:
                         step=640 * 3, data=pixels.reshape(-1)))
                     next_image += CAMERA_PERIOD_NS
                     n += 1
+                    written += pixels.size
                 writer.write_raw(topic, stamp, _shifted(topic, data, shift))
                 n += 1
+                written += len(data)
             copy += 1
     return n, copy * span / 1e9
 
@@ -130,7 +133,7 @@ def main() -> None:
         t0 = time.perf_counter()
         n, seconds = write_big(big, seed, int(args.size_gb * 1e9))
         size = big.stat().st_size
-        print(f"wrote {big.name}: {size / 1e9:.2f} GB, {n:,} messages, {seconds / 3600:.1f} h "
+        print(f"wrote {big.name}: {size / 1e9:.2f} GB, {n:,} messages, {seconds / 60:.0f} min "
               f"of data, in {time.perf_counter() - t0:.0f} s", flush=True)
         bench = str(Path(__file__).resolve().parent)
         rows = []
