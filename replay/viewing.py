@@ -125,18 +125,17 @@ def view_recording(
             try:
                 by_columns, ranks = _columnar_topics(rec, sink, selected, start_ns, end_ns,
                                                      enabled=columnar_ok)
-                for info in by_columns:
-                    done = 0
-                    for batch in rec.batches(info.name, start_ns, end_ns):
-                        frames = ranks[info.name][done : done + len(batch)]
-                        done += len(batch)
-                        try:
-                            sink.log_columns(batch, frames)
-                        except RerunSinkError as err:
-                            raise RecordingError(", ".join(str(p) for p in rec.paths),
-                                                 str(err)) from err
-                        shown[info.name] += len(batch)
-                        bar.update(len(batch))
+                done: Counter[str] = Counter()
+                for batch in rec.topic_batches([t.name for t in by_columns], start_ns, end_ns):
+                    first = done[batch.topic]
+                    done[batch.topic] += len(batch)
+                    try:
+                        sink.log_columns(batch, ranks[batch.topic][first : first + len(batch)])
+                    except RerunSinkError as err:
+                        raise RecordingError(", ".join(str(p) for p in rec.paths),
+                                             str(err)) from err
+                    shown[batch.topic] += len(batch)
+                    bar.update(len(batch))
                 rest = [t.name for t in selected if t not in by_columns]
                 order: npt.NDArray[np.int64] | None = None
                 messages: Iterator[Message] = iter(())

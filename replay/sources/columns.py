@@ -36,6 +36,7 @@ from replay.errors import ReplayError
 
 __all__ = [
     "Batch",
+    "Coalescer",
     "ColumnDecodeError",
     "Columns",
     "Plan",
@@ -245,14 +246,15 @@ class _Fixed:
     path: str
     dtype: str  # "f8", "u1", ... (byte order added when run); "bool" for bool
     count: int  # 0: a scalar, else a fixed array of this length
+    size: int = 0
+    """Bytes of one element (set from ``dtype``)."""
+    nbytes: int = 0
+    """Bytes of the field (set from ``dtype`` and ``count``)."""
 
-    @property
-    def size(self) -> int:
-        return int(np.dtype("u1" if self.dtype == _BOOL else self.dtype).itemsize)
-
-    @property
-    def nbytes(self) -> int:
-        return self.size * max(self.count, 1)
+    def __post_init__(self) -> None:
+        size = int(np.dtype("u1" if self.dtype == _BOOL else self.dtype).itemsize)
+        object.__setattr__(self, "size", size)
+        object.__setattr__(self, "nbytes", size * max(self.count, 1))
 
 
 @dataclass(frozen=True, slots=True)
@@ -729,6 +731,53 @@ def batches_of(items: Iterator[tuple[int, bytes | memoryview]], *, max_messages:
             times, payloads, size = [], [], 0
     if times:
         yield _joined(times, payloads)
+
+
+COALESCE_MESSAGES = 256
+"""Batches of fewer messages and bytes (a topic with few messages in each chunk: sonars,
+odometry beside camera clouds) are joined with the next ones, up to this many messages or
+:data:`COALESCE_BYTES`: every batch costs the same few dozen array operations, however few
+messages it holds. Batches of large messages are left alone (copying them costs more)."""
+COALESCE_BYTES = 1 << 20
+
+
+class Coalescer:
+    """Joins runs of small batches of one stream (see :data:`COALESCE_MESSAGES`)."""
+
+    def __init__(self) -> None:
+        self._times: list[int] = []
+        self._payloads: list[bytes | memoryview] = []
+        self._size = 0
+
+    def add(self, batch: Batch) -> list[Batch]:
+        """The batches ready after ``batch``, in order."""
+        m = len(batch.starts)
+        nbytes = int((batch.ends - batch.starts).sum())
+        if m >= COALESCE_MESSAGES or nbytes >= COALESCE_BYTES:
+            return [*self.flush(), batch]
+        view = memoryview(batch.buf)
+        self._times.extend(batch.log_time_ns.tolist())
+        self._payloads.extend(view[a:b] for a, b in zip(batch.starts.tolist(),
+                                                        batch.ends.tolist(), strict=True))
+        self._size += nbytes
+        if len(self._times) >= COALESCE_MESSAGES or self._size >= COALESCE_BYTES:
+            return self.flush()
+        return []
+
+    def flush(self) -> list[Batch]:
+        if not self._payloads:
+            return []
+        joined = _joined(self._times, self._payloads)
+        self._times, self._payloads, self._size = [], [], 0
+        return [joined]
+
+
+def coalesced(batches: Iterable[Batch]) -> Iterator[Batch]:
+    """``batches`` with runs of small ones joined (their payloads copied into one buffer)."""
+    joiner = Coalescer()
+    for batch in batches:
+        yield from joiner.add(batch)
+    yield from joiner.flush()
 
 
 def _joined(times: list[int], payloads: list[bytes | memoryview]) -> Batch:

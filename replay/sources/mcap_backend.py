@@ -24,7 +24,7 @@ import mmap
 import os
 import struct
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from operator import itemgetter
 from pathlib import Path
 
@@ -594,10 +594,20 @@ class McapBackend(BackendBase):
         _cids, times, offsets = self._index_entries(chunk, channel_ids, start_ns, end_ns)
         if not len(times):
             return None
+        content = self._chunk_content(chunk.offset)
+        return self._batch_of(chunk, content, channel_ids, times, offsets)
+
+    def _batch_of(
+        self, chunk: ChunkIdx, content: tuple[memoryview, int, int],
+        channel_ids: frozenset[int], times: npt.NDArray[np.int64],
+        offsets: npt.NDArray[np.int64],
+    ) -> Batch:
+        """The batch of the records at ``offsets`` of the decompressed chunk, each checked
+        against its index entry (opcode, length, channel, log time)."""
         order = np.lexsort((offsets, times))  # by log time, then file order (stable)
         times, offsets = times[order], offsets[order]
-        content, _s, size = self._chunk_content(chunk.offset)
-        u8 = np.frombuffer(content, np.uint8)
+        data, _s, size = content
+        u8 = np.frombuffer(data, np.uint8)
         if offsets.min() < 0 or offsets.max() + 9 + MSG.size > size:
             raise McapDamageError(chunk.offset, "a message index entry points outside its chunk")
         head = u8[offsets[:, None] + np.arange(9 + MSG.size)]
@@ -605,13 +615,51 @@ class McapBackend(BackendBase):
         cids = head[:, 9:11].copy().view("<u2").reshape(-1)
         logged = head[:, 15:23].copy().view("<u8").reshape(-1).astype(np.int64)
         ends = offsets + 9 + lengths
-        bad = ((head[:, 0] != OP_MESSAGE) | (lengths < MSG.size) | (ends > size)
-               | ~np.isin(cids, list(channel_ids)) | (logged != times))
+        foreign = (cids != next(iter(channel_ids)) if len(channel_ids) == 1
+                   else ~np.isin(cids, list(channel_ids)))
+        bad = ((head[:, 0] != OP_MESSAGE) | (lengths < MSG.size) | (ends > size) | foreign
+               | (logged != times))
         if bad.any():
             at = int(offsets[int(np.argmax(bad))])
             raise McapDamageError(chunk.offset, f"the message index disagrees with the record at "
                                                 f"chunk data byte {at}")
-        return Batch(buf=content, starts=offsets + 9 + MSG.size, ends=ends, log_time_ns=times)
+        return Batch(buf=data, starts=offsets + 9 + MSG.size, ends=ends, log_time_ns=times)
+
+    def grouped_column_batches(
+        self,
+        groups: Sequence[frozenset[int]],
+        start_ns: int | None,
+        end_ns: int | None,
+    ) -> Iterator[tuple[int, Batch]] | None:
+        """:meth:`column_batches` of several channel groups (topics) at once, each chunk read
+        and decompressed once for all: (group index, batch), chunk by chunk; each group's
+        batches in its order. ``None`` where :meth:`column_batches` of all together is."""
+        union = frozenset().union(*groups)
+        chunks = self._column_chunks(union, start_ns, end_ns)
+        if chunks is None:
+            return None
+        return self._grouped(chunks, list(groups), union, start_ns, end_ns)
+
+    def _grouped(
+        self, chunks: list[ChunkIdx], groups: list[frozenset[int]], union: frozenset[int],
+        start_ns: int | None, end_ns: int | None,
+    ) -> Iterator[tuple[int, Batch]]:
+        for chunk in chunks:
+            try:
+                cids, times, offsets = self._index_entries(chunk, union, start_ns, end_ns)
+                if not len(times):
+                    continue
+                content = self._chunk_content(chunk.offset)
+                found = []
+                for index, ids in enumerate(groups):
+                    mine = (cids == next(iter(ids))) if len(ids) == 1 else np.isin(cids, list(ids))
+                    if mine.any():
+                        found.append((index, self._batch_of(chunk, content, ids, times[mine],
+                                                            offsets[mine])))
+            except McapDamageError as err:
+                raise RecordingError(self.path, f"chunk at byte {chunk.offset}: {err.reason}"
+                                                f"{_HINT}", offset=chunk.offset) from None
+            yield from found
 
     # -- sequential reading (no summary, or salvage) -------------------------------------------
 

@@ -26,10 +26,12 @@ from replay.sources.base import (
 )
 from replay.sources.columns import (
     Batch,
+    Coalescer,
     ColumnDecodeError,
     Columns,
     Plan,
     batches_of,
+    coalesced,
     concat_columns,
     decode_batch,
 )
@@ -295,20 +297,7 @@ class Recording:
         per MCAP chunk (or of up to 4,096 messages / 16 MiB from other storage), in the order
         of :meth:`messages` (``start`` inclusive, ``end`` exclusive, ns). Memory is bounded by
         a batch, not by the recording. CDR and ROS1 messages only."""
-        self.topic(topic)
-        holders = []
-        plans: list[tuple[tuple[Plan, ...], bool]] = []
-        for backend, factory in zip(self._backends, self._decoders, strict=True):
-            channels = [c for c in backend.channels if c.topic == topic]
-            if channels:
-                holders.append((backend, channels))
-                plans.extend(factory.column_plans(c) for c in channels)
-        candidates, cdr = plans[0]
-        path = holders[0][0].path
-        if any(p != plans[0] for p in plans[1:]):
-            raise RecordingError(self._label, f"topic {topic}: its channels define "
-                                              f"{candidates[0].msgtype} differently; read it "
-                                              "with messages()")
+        holders, chosen, cdr, path = self._column_setup(topic)
         source: Iterator[Batch] | None = None
         if len(holders) == 1:
             backend, channels = holders[0]
@@ -318,8 +307,7 @@ class Recording:
         if source is None:
             source = batches_of((raw[1], raw[2]) for raw in self.raw_messages(topic, start, end))
         report = holders[0][0].salvage if len(holders) == 1 and self.salvaging else None
-        chosen = list(candidates)
-        for batch in source:
+        for batch in coalesced(source):
             yield from _decode_batch(chosen, batch, cdr=cdr, topic=topic, path=path,
                                      report=report)
 
@@ -349,6 +337,59 @@ class Recording:
             mine = [cid for cid, topic in ids.items() if topic == name]
             out[name] = np.flatnonzero(np.isin(cids, mine)).astype(np.int64)
         return out
+
+    def topic_batches(
+        self, topics: Sequence[str], start: int | None = None, end: int | None = None
+    ) -> Iterator[Columns]:
+        """:meth:`batches` of several topics, reading each MCAP chunk once for all of them
+        (an interleaved recording holds every topic in every chunk): batches of different
+        topics interleave, each topic's come in its order."""
+        if not topics:
+            return
+        prepared = [self._column_setup(t) for t in topics]
+        grouped = None
+        if len(self._backends) == 1 and all(len(p[0]) == 1 for p in prepared):
+            backend = self._backends[0]
+            reader = getattr(backend, "grouped_column_batches", None)
+            if reader is not None:
+                groups = [frozenset(c.id for c in p[0][0][1]) for p in prepared]
+                grouped = reader(groups, start, end)
+        if grouped is None:
+            for topic in topics:
+                yield from self.batches(topic, start, end)
+            return
+        joiners = [Coalescer() for _ in topics]
+        report = None
+        for index, batch in grouped:
+            (_holders, candidates, cdr, path) = prepared[index]
+            for ready in joiners[index].add(batch):
+                yield from _decode_batch(candidates, ready, cdr=cdr, topic=topics[index],
+                                         path=path, report=report)
+        for index, joiner in enumerate(joiners):
+            (_holders, candidates, cdr, path) = prepared[index]
+            for ready in joiner.flush():
+                yield from _decode_batch(candidates, ready, cdr=cdr, topic=topics[index],
+                                         path=path, report=report)
+
+    def _column_setup(
+        self, topic: str
+    ) -> tuple[list[tuple[ReaderBackend, list[Channel]]], list[Plan], bool, str]:
+        """The backends and channels holding ``topic``, its plans (tried in order) and
+        whether it is CDR, and the file that errors name."""
+        self.topic(topic)
+        holders = []
+        plans: list[tuple[tuple[Plan, ...], bool]] = []
+        for backend, factory in zip(self._backends, self._decoders, strict=True):
+            channels = [c for c in backend.channels if c.topic == topic]
+            if channels:
+                holders.append((backend, channels))
+                plans.extend(factory.column_plans(c) for c in channels)
+        candidates, cdr = plans[0]
+        if any(p != plans[0] for p in plans[1:]):
+            raise RecordingError(self._label, f"topic {topic}: its channels define "
+                                              f"{candidates[0].msgtype} differently; read it "
+                                              "with messages()")
+        return holders, list(candidates), cdr, holders[0][0].path
 
     def columns(self, topic: str, start: int | None = None, end: int | None = None) -> Columns:
         """All messages of ``topic`` in ``[start, end)`` as one

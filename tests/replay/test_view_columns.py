@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 from rrd_helpers import EntityData, load_rrd
 from test_columns import _write_all_types
 
@@ -59,12 +58,10 @@ def _view(path: Path, out: Path, *, columnar: bool, **kwargs: Any) -> str:
         return view_recording(rec, rrd_path=out, progress=False, columnar=columnar, **kwargs)
 
 
-@pytest.mark.parametrize("timeline", ["both", "log"])
-def test_columns_and_messages_make_the_same_rrd(shipped_dir: Path, tmp_path: Path,
-                                                timeline: str) -> None:
+def test_columns_and_messages_make_the_same_rrd(shipped_dir: Path, tmp_path: Path) -> None:
     path = shipped_dir / "indoor_test.mcap"
-    fast = _view(path, tmp_path / "fast.rrd", columnar=True, timeline=timeline)
-    slow = _view(path, tmp_path / "slow.rrd", columnar=False, timeline=timeline)
+    fast = _view(path, tmp_path / "fast.rrd", columnar=True)
+    slow = _view(path, tmp_path / "slow.rrd", columnar=False)
     assert fast.split(" into ")[0] == slow.split(" into ")[0]  # the same counts
     assert _same_rrd(tmp_path / "fast.rrd", tmp_path / "slow.rrd") > 5000
 
@@ -75,7 +72,7 @@ def test_every_columnar_type_and_a_time_range(tmp_path: Path) -> None:
     with open_recording(path) as rec:
         times = [r.log_time_ns for r in rec.raw_messages(["/imu"])]
     shown = ["/scan", "/range", "/imu", "/tf", "/odom", "/fix", "/pose"]
-    cut = {"start_ns": times[7], "end_ns": times[31], "topics": shown}
+    cut = {"start_ns": times[7], "end_ns": times[31], "topics": shown, "timeline": "log"}
     for name, kwargs in (("whole", {"topics": shown}), ("cut", cut)):
         _view(path, tmp_path / f"{name}-fast.rrd", columnar=True, **kwargs)
         _view(path, tmp_path / f"{name}-slow.rrd", columnar=False, **kwargs)
