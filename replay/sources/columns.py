@@ -757,8 +757,10 @@ class Coalescer:
             return [*self.flush(), batch]
         view = memoryview(batch.buf)
         self._times.extend(batch.log_time_ns.tolist())
-        self._payloads.extend(view[a:b] for a, b in zip(batch.starts.tolist(),
-                                                        batch.ends.tolist(), strict=True))
+        # Copies: a view would keep the whole chunk alive until the run is joined.
+        self._payloads.extend(bytes(view[a:b]) for a, b in zip(batch.starts.tolist(),
+                                                               batch.ends.tolist(),
+                                                               strict=True))
         self._size += nbytes
         if len(self._times) >= COALESCE_MESSAGES or self._size >= COALESCE_BYTES:
             return self.flush()
