@@ -102,9 +102,8 @@ import json
 from replay import open_recording
 n = 0
 with open_recording({path!r}) as rec:
-    for topic in rec.topics:
-        for batch in rec.batches(topic.name):
-            n += len(batch)
+    for batch in rec.topic_batches([t.name for t in rec.topics]):
+        n += len(batch)
 print(json.dumps({{"peak_rss_mib": _peak(), "messages": n}}))
 """
 
