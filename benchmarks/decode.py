@@ -154,6 +154,30 @@ def rosbags_raw(path: Path) -> int:
     return n
 
 
+def open_rows(scans: Path, clouds: Path, repeats: int) -> list[tuple[str, ...]]:
+    """Raw read against column batches on a recording opened once (its schemas parsed and
+    plans built by a first read), best of ``repeats`` + 2."""
+    from replay import open_recording
+
+    rows = []
+    for label, path in (("LaserScan", scans), ("PointCloud2", clouds)):
+        with open_recording(path) as rec:
+            topic = rec.topics[0].name
+
+            def raw(r: Any = rec, t: str = topic) -> int:
+                return sum(1 for _ in r.raw_messages([t]))
+
+            def cols(r: Any = rec, t: str = topic) -> int:
+                return sum(int((b.fields["header.stamp.sec"] > 0).sum()) for b in r.batches(t))
+
+            raw()
+            cols()
+            raw_s, _n = best_of(repeats + 2, raw)
+            cols_s, _m = best_of(repeats + 2, cols)
+        rows.append((label, f"{raw_s:.3f}", f"{cols_s:.3f}", f"{raw_s / cols_s:.0%}"))
+    return rows
+
+
 MEMORY_CODE = PEAK_SNIPPET + """
 import sys, json
 sys.path.insert(0, {bench!r})
@@ -207,6 +231,12 @@ def main() -> None:
         print(table(rows, ("recording", "reader", "msg/s", "vs rosbags deserialize",
                            "of our raw read")))
         print("goals: columns >= 10x rosbags deserialize and >= 70% of our raw read")
+        print()
+        print(table(open_rows(scans, clouds, args.repeats),
+                    ("recording (opened once)", "raw_messages() s", "batches() s",
+                     "columns of raw")))
+        print("each open_recording + first read parses the file's schemas (rosbags, ~30 ms a "
+              "type) for messages() and batches() alike; the table above includes it")
 
         bench_dir = str(Path(__file__).resolve().parent)
         mem_rows = []
