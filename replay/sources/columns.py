@@ -43,12 +43,12 @@ __all__ = [
     "Ragged",
     "Strings",
     "concat_columns",
+    "empty_columns",
     "plan_for",
 ]
 
 I64 = npt.NDArray[np.int64]
 U8 = npt.NDArray[np.uint8]
-Column = "npt.NDArray[Any] | Strings | Ragged"
 
 _PRIMITIVES: dict[str, str] = {
     "bool": "u1", "byte": "i1", "char": "u1", "uint8": "u1", "int8": "i1",
@@ -678,17 +678,19 @@ def _stamps(out: Mapping[str, Any], log_time_ns: I64) -> I64:
 # Joining batches
 
 
-def concat_columns(parts: Sequence[Columns], *, topic: str, msgtype: str,
-                   paths: Iterable[str] = (), list_paths: Iterable[str] = ()) -> Columns:
-    """One :class:`Columns` of several batches (of the same plan), in order."""
+def empty_columns(plan: Plan, *, topic: str, cdr: bool) -> Columns:
+    """Columns of no message: every field there, of its type, empty."""
+    none = np.zeros(0, np.int64)
+    return decode_batch(plan, Batch(buf=b"", starts=none, ends=none, log_time_ns=none),
+                        cdr=cdr, topic=topic)
+
+
+def concat_columns(parts: Sequence[Columns]) -> Columns:
+    """One :class:`Columns` of several batches (of the same plan, at least one), in order."""
     if len(parts) == 1:
         return parts[0]
-    if not parts:
-        empty: dict[str, Any] = {}
-        return Columns(topic=topic, msgtype=msgtype, log_time_ns=np.zeros(0, np.int64),
-                       stamp_ns=np.zeros(0, np.int64), fields=empty,
-                       lists={p: np.zeros(1, np.int64) for p in list_paths})
     first = parts[0]
+    topic, msgtype = first.topic, first.msgtype
     fields: dict[str, Any] = {}
     for path, sample in first.fields.items():
         values = [p.fields[path] for p in parts]
@@ -700,7 +702,6 @@ def concat_columns(parts: Sequence[Columns], *, topic: str, msgtype: str,
         else:
             fields[path] = np.concatenate(values)
     lists = {path: _join_offsets([p.lists[path] for p in parts]) for path in first.lists}
-    del paths
     return Columns(topic=topic, msgtype=msgtype,
                    log_time_ns=np.concatenate([p.log_time_ns for p in parts]),
                    stamp_ns=np.concatenate([p.stamp_ns for p in parts]), fields=fields,

@@ -34,6 +34,7 @@ from replay.sources.columns import (
     coalesced,
     concat_columns,
     decode_batch,
+    empty_columns,
 )
 from replay.sources.decode import ChannelDecoder, DecoderFactory
 from replay.sources.files import file_size, open_binary, os_reason, read_head
@@ -394,9 +395,11 @@ class Recording:
     def columns(self, topic: str, start: int | None = None, end: int | None = None) -> Columns:
         """All messages of ``topic`` in ``[start, end)`` as one
         :class:`~replay.sources.columns.Columns` (:meth:`batches` joined)."""
-        info = self.topic(topic)
         parts = list(self.batches(topic, start, end))
-        return concat_columns(parts, topic=topic, msgtype=info.msgtype)
+        if not parts:
+            _holders, plans, cdr, _path = self._column_setup(topic)
+            return empty_columns(plans[0], topic=topic, cdr=cdr)
+        return concat_columns(parts)
 
     def decoder(self, topic: str) -> ChannelDecoder:
         """The decoder of a topic (of its first channel), e.g. to decode raw payloads."""

@@ -270,6 +270,10 @@ def test_batches_are_chunks_and_ranges_cut_like_messages(tmp_path: Path) -> None
         np.testing.assert_array_equal(part["pose.pose.position.x"],
                                       every["pose.pose.position.x"][5:30])
         assert sum(len(b) for b in rec.batches("/odom")) == 40
+        for topic in ("/odom", "/tf", "/det3d", "/points"):
+            none = rec.columns(topic, 0, 1)  # before the recording: no message
+            assert len(none) == 0 and set(none.fields) == set(rec.columns(topic).fields)
+        assert none["fields.name"].to_list() == [] and none["data"].as_2d() is not None
 
 
 def test_a_damaged_message_is_named(tmp_path: Path) -> None:
