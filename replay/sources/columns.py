@@ -595,7 +595,14 @@ class _Run:
         starts = np.zeros(total, np.int64)
         cur = _Level(level.pos.copy(), level.base, level.end, level.owner)
         top = int(counts.max()) if len(counts) else 0
+        uniform = bool(len(counts)) and bool((counts == top).all())
+        firsts = offsets[:-1]
         for k in range(top):
+            if uniform:  # every row has a k-th element: no subset to take
+                self.align_struct(op.plan, cur)
+                starts[firsts + k] = cur.pos
+                self.run(op.plan, cur, None, None)
+                continue
             rows = np.flatnonzero(counts > k)
             sub = _Level(cur.pos[rows], cur.base[rows], cur.end[rows], cur.owner[rows])
             self.align_struct(op.plan, sub)
