@@ -76,9 +76,9 @@ def view_recording(
     than ``stamp_tolerance_s``, else ``both``.
 
     Into a file, topics of the types :meth:`RerunSink.log_columns` knows (scans, ranges, IMU,
-    ``/tf``) are read as column batches and sent whole (``columnar=False``: every message on its
-    own, the same ``.rrd`` content); the others message by message, on the same ``frame``
-    numbering (each message's position in the recording's log-time order).
+    odometry, poses, ``/tf``) are read as column batches and sent whole (``columnar=False``:
+    every message on its own, the same ``.rrd`` content); the others message by message, on the
+    same ``frame`` numbering (each message's position in the recording's log-time order).
 
     The ``.rrd`` is written under a temporary name and renamed when complete; Ctrl-C stops the
     logging and keeps what was logged (the ``.rrd`` is closed cleanly and says so). With
@@ -200,7 +200,7 @@ def _columnar_topics(
     if not enabled:
         return [], {}
     picked = [t for t in selected if t.encoding in {"cdr", "ros1"} and t.count
-              and sink.can_log_columns(t.msgtype, t.name)]
+              and sink.can_log_columns(t.msgtype, t.name) and rec.reads_columns(t.name)]
     if not picked:
         return [], {}
     ranks = rec.message_ranks([t.name for t in selected], start_ns, end_ns)

@@ -372,6 +372,15 @@ class Recording:
                 yield from _decode_batch(candidates, ready, cdr=cdr, topic=topics[index],
                                          path=path, report=report)
 
+    def reads_columns(self, topic: str) -> bool:
+        """Whether :meth:`batches` can read ``topic`` (a CDR or ROS1 topic whose definition
+        columns can hold)."""
+        try:
+            self._column_setup(topic)
+        except RecordingError:
+            return False
+        return True
+
     def _column_setup(
         self, topic: str
     ) -> tuple[list[tuple[ReaderBackend, list[Channel]]], list[Plan], bool, str]:
