@@ -459,21 +459,11 @@ class _Run:
         evenly spaced (no copy), else gathered."""
         size = record.itemsize
         m = len(pos)
-        if m and self.rows_are_strided(pos, size):
+        if m and _evenly_spaced(pos, size):
             step = int(pos[1] - pos[0]) if m > 1 else size
             return np.ndarray((m,), record, buffer=self.u8, offset=int(pos[0]),
                               strides=(step,))
         return self.rows(pos, size).view(record).reshape(-1)
-
-    def ragged(self, starts: I64, lengths: I64) -> U8:
-        return _gather(self.u8, starts, lengths)
-
-    @staticmethod
-    def rows_are_strided(pos: I64, nbytes: int) -> bool:
-        if len(pos) < 2:
-            return True
-        step = int(pos[1] - pos[0])
-        return step >= nbytes and bool((np.diff(pos) == step).all())
 
     def u32(self, level: _Level) -> I64:
         self.align(level, 4)
@@ -501,7 +491,7 @@ class _Run:
                 self.check(level, n)
                 if out is not None:
                     length = np.maximum(n - 1, 0) if self.cdr else n
-                    values = self.ragged(level.pos, length)
+                    values = _gather(self.u8, level.pos, length)
                     offsets = np.zeros(len(n) + 1, np.int64)
                     np.cumsum(length, out=offsets[1:])
                     out[op.path] = Strings(values=values, offsets=offsets)
