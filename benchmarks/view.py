@@ -101,7 +101,7 @@ def main() -> None:
     parser.add_argument("--recording", type=Path, action="append", default=[],
                         help="Also compare on this MCAP (repeatable).")
     parser.add_argument("--shared", type=Path, default=None,
-                        help="The shared recordings folder: compare on its ROS2 MCAPs too.")
+                        help="The shared recordings folder: compare on its MCAPs too (ros2/, mcap/).")
     parser.add_argument("--workdir", type=Path, default=None)
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="fr-bench-view-", dir=args.workdir))
@@ -110,8 +110,9 @@ def main() -> None:
         shipped = Path(__file__).resolve().parents[1] / "recordings" / "indoor_test.mcap"
         if shipped.exists():
             recordings.append(shipped)
-        if args.shared is not None:
-            recordings.extend(sorted((args.shared / "ros2").rglob("*.mcap")))
+        if args.shared is not None:  # the real MCAPs (not the conformance suite's)
+            recordings.extend(sorted([*(args.shared / "ros2").rglob("*.mcap"),
+                                      *(args.shared / "mcap").glob("*.mcap")]))
         if args.duration_s > 0:
             rec = work / "indoor.mcap"
             t0 = time.perf_counter()
