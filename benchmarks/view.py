@@ -101,7 +101,7 @@ def main() -> None:
     parser.add_argument("--recording", type=Path, action="append", default=[],
                         help="Also compare on this MCAP (repeatable).")
     parser.add_argument("--shared", type=Path, default=None,
-                        help="The shared recordings folder: compare on its MCAPs too (ros2/, mcap/).")
+                        help="The shared recordings folder: its MCAPs too (ros2/, mcap/).")
     parser.add_argument("--workdir", type=Path, default=None)
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="fr-bench-view-", dir=args.workdir))
