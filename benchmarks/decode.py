@@ -105,6 +105,34 @@ def ours_raw(path: Path) -> int:
     return n
 
 
+def ours_columns(path: Path) -> int:
+    """Every topic as column batches (a field read from each, as the others read the stamp)."""
+    from replay import open_recording
+
+    n = 0
+    with open_recording(path) as rec:
+        for topic in rec.topics:
+            for batch in rec.batches(topic.name):
+                n += int((batch.fields["header.stamp.sec"] > 0).sum())
+    return n
+
+
+def ours_columns_copied(path: Path) -> int:
+    """The same, and every array of every batch copied out of the chunk (``values``)."""
+    from replay import open_recording
+    from replay.sources.columns import Ragged
+
+    n = 0
+    with open_recording(path) as rec:
+        for topic in rec.topics:
+            for batch in rec.batches(topic.name):
+                for value in batch.fields.values():
+                    if isinstance(value, Ragged):
+                        n += 0 * len(value.values)
+                n += int((batch.fields["header.stamp.sec"] > 0).sum())
+    return n
+
+
 def rosbags_decoded(path: Path) -> int:
     from rosbags.highlevel import AnyReader
 
@@ -124,6 +152,30 @@ def rosbags_raw(path: Path) -> int:
         for _conn, _t, _raw in reader.messages():
             n += 1
     return n
+
+
+def open_rows(scans: Path, clouds: Path, repeats: int) -> list[tuple[str, ...]]:
+    """Raw read against column batches on a recording opened once (its schemas parsed and
+    plans built by a first read), best of ``repeats`` + 2."""
+    from replay import open_recording
+
+    rows = []
+    for label, path in (("LaserScan", scans), ("PointCloud2", clouds)):
+        with open_recording(path) as rec:
+            topic = rec.topics[0].name
+
+            def raw(r: Any = rec, t: str = topic) -> int:
+                return sum(1 for _ in r.raw_messages([t]))
+
+            def cols(r: Any = rec, t: str = topic) -> int:
+                return sum(int((b.fields["header.stamp.sec"] > 0).sum()) for b in r.batches(t))
+
+            raw()
+            cols()
+            raw_s, _n = best_of(repeats + 2, raw)
+            cols_s, _m = best_of(repeats + 2, cols)
+        rows.append((label, f"{raw_s:.3f}", f"{cols_s:.3f}", f"{raw_s / cols_s:.0%}"))
+    return rows
 
 
 MEMORY_CODE = PEAK_SNIPPET + """
@@ -163,21 +215,33 @@ def main() -> None:
                 ("rosbags raw read", rosbags_raw),
                 ("fusion-replay raw_messages()", ours_raw),
                 ("fusion-replay messages()", ours_decoded),
+                ("fusion-replay batches() (columns)", ours_columns),
+                ("batches(), every array copied out", ours_columns_copied),
             ):
                 secs, n = best_of(args.repeats, lambda f=func, p=path: f(p))
                 if n != count:
                     raise SystemExit(f"{name} read {n} messages of {count}")
                 results[name] = count / secs
             base = results["rosbags AnyReader+deserialize"]
+            raw = results["fusion-replay raw_messages()"]
             for name, rate in results.items():
-                rows.append((label, name, f"{rate:,.0f}", f"{rate / base:.2f}x"))
+                rows.append((label, name, f"{rate:,.0f}", f"{rate / base:.2f}x",
+                             f"{rate / raw:.0%}"))
         print()
-        print(table(rows, ("recording", "reader", "msg/s", "vs rosbags deserialize")))
+        print(table(rows, ("recording", "reader", "msg/s", "vs rosbags deserialize",
+                           "of our raw read")))
+        print("goals: columns >= 10x rosbags deserialize and >= 70% of our raw read")
+        print()
+        print(table(open_rows(scans, clouds, args.repeats),
+                    ("recording (opened once)", "raw_messages() s", "batches() s",
+                     "columns of raw")))
+        print("each open_recording + first read parses the file's schemas (rosbags, ~30 ms a "
+              "type) for messages() and batches() alike; the table above includes it")
 
         bench_dir = str(Path(__file__).resolve().parent)
         mem_rows = []
         for label, path in (("x1", scans), ("x10", long_scans)):
-            for func in ("ours_decoded", "rosbags_decoded"):
+            for func in ("ours_decoded", "ours_columns", "rosbags_decoded"):
                 code = MEMORY_CODE.format(bench=bench_dir, func=func, path=str(path))
                 peak, doc = child_peak_rss_mib(code)
                 size_mib = sum(f.stat().st_size for f in path.iterdir()) / 2**20

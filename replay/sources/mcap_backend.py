@@ -24,15 +24,17 @@ import mmap
 import os
 import struct
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from replay.errors import RecordingError
 from replay.progress import bytes_bar
 from replay.sources.base import BackendBase, Channel, RawItem, SalvageReport
+from replay.sources.columns import Batch
 from replay.sources.compression import decompress, decompress_prefix
 from replay.sources.files import file_size, open_binary, os_reason
 from replay.sources.mcap_records import (
@@ -470,6 +472,194 @@ class McapBackend(BackendBase):
         except struct.error:
             raise RecordingError(self.path, f"chunk at byte {chunk.offset}: a message record is "
                                             f"cut off{_HINT}", offset=chunk.offset) from None
+
+    # -- columnar reading ----------------------------------------------------------------------
+
+    def column_batches(
+        self,
+        channel_ids: frozenset[int],
+        start_ns: int | None,
+        end_ns: int | None,
+    ) -> Iterator[Batch] | None:
+        """The channels' messages chunk by chunk as :class:`~replay.sources.columns.Batch`es,
+        found through the chunks' message indexes (no record is parsed in Python); ``None``
+        where that cannot give the order ``raw_messages`` gives (no index, chunks without
+        message indexes, overlapping chunks, salvage)."""
+        chunks = self._column_chunks(channel_ids, start_ns, end_ns)
+        if chunks is None:
+            return None
+        return self._column_batches(chunks, channel_ids, start_ns, end_ns)
+
+    def _column_chunks(
+        self, channel_ids: frozenset[int], start_ns: int | None, end_ns: int | None,
+    ) -> list[ChunkIdx] | None:
+        """The chunks holding the channels' messages in the range, in reading order; ``None``
+        where their message indexes cannot give ``raw_messages``' order."""
+        if not self._indexed or self._salvage_mode:
+            return None
+        chunks = [
+            c for c in self._chunks
+            if (start_ns is None or c.end_ns >= start_ns)
+            and (end_ns is None or c.start_ns < end_ns)
+        ]
+        if any(not c.index_offsets or c.index_length <= 0 for c in chunks):
+            return None
+        chunks = [c for c in chunks if channel_ids & c.index_offsets.keys()]
+        if any(b.start_ns < a.end_ns for a, b in itertools.pairwise(chunks)):
+            return None
+        return chunks
+
+    def _column_batches(
+        self, chunks: list[ChunkIdx], channel_ids: frozenset[int], start_ns: int | None,
+        end_ns: int | None,
+    ) -> Iterator[Batch]:
+        for chunk in chunks:
+            try:
+                batch = self._chunk_batch(chunk, channel_ids, start_ns, end_ns)
+            except McapDamageError as err:
+                raise RecordingError(self.path, f"chunk at byte {chunk.offset}: {err.reason}"
+                                                f"{_HINT}", offset=chunk.offset) from None
+            if batch is not None:
+                yield batch
+
+    def _index_entries(
+        self, chunk: ChunkIdx, channel_ids: frozenset[int], start_ns: int | None,
+        end_ns: int | None,
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """(channel ids, log times, record offsets in the decompressed chunk) of the chunk's
+        messages on ``channel_ids`` in ``[start_ns, end_ns)``, from its message indexes."""
+        base = min(chunk.index_offsets.values())
+        stop = chunk.offset + chunk.length + chunk.index_length
+        if not chunk.offset + chunk.length <= base < stop <= len(self._buf):
+            raise McapDamageError(chunk.offset, "the chunk's message indexes lie outside the "
+                                                "file")
+        block = self._pread(base, stop - base)
+        cid_parts, times_parts, offset_parts = [], [], []
+        for cid in sorted(channel_ids & chunk.index_offsets.keys()):
+            at = chunk.index_offsets[cid] - base
+            if not 0 <= at <= len(block) - 15:
+                raise McapDamageError(base + at, "a message index record runs past its chunk's "
+                                                 "indexes")
+            op, length = REC.unpack_from(block, at)
+            (nbytes,) = U32.unpack_from(block, at + 11)
+            if op != OP_MESSAGE_INDEX or 6 + nbytes > length or at + 15 + nbytes > len(block):
+                raise McapDamageError(base + at, "not a message index record where the chunk "
+                                                 "index says one is")
+            entries = np.frombuffer(block, "<u8", nbytes // 16 * 2, at + 15).reshape(-1, 2)
+            times_parts.append(entries[:, 0])
+            offset_parts.append(entries[:, 1])
+            cid_parts.append(np.full(len(entries), cid, np.int64))
+        if not cid_parts:
+            empty = np.zeros(0, np.int64)
+            return empty, empty, empty
+        cids = np.concatenate(cid_parts)
+        times = np.concatenate(times_parts).astype(np.int64)
+        offsets = np.concatenate(offset_parts).astype(np.int64)
+        keep = np.ones(len(times), bool)
+        if start_ns is not None:
+            keep &= times >= start_ns
+        if end_ns is not None:
+            keep &= times < end_ns
+        if not keep.all():
+            cids, times, offsets = cids[keep], times[keep], offsets[keep]
+        return cids, times, offsets
+
+    def message_order(
+        self, channel_ids: frozenset[int], start_ns: int | None, end_ns: int | None,
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None:
+        """The channel of every message on ``channel_ids`` in ``[start_ns, end_ns)`` in the
+        order ``raw_messages`` yields them, and their log times, from the message indexes
+        alone (no chunk is read); ``None`` where :meth:`column_batches` is."""
+        chunks = self._column_chunks(channel_ids, start_ns, end_ns)
+        if chunks is None:
+            return None
+        cid_parts, time_parts = [], []
+        for chunk in chunks:
+            try:
+                cids, times, offsets = self._index_entries(chunk, channel_ids, start_ns, end_ns)
+            except McapDamageError as err:
+                raise RecordingError(self.path, f"chunk at byte {chunk.offset}: {err.reason}"
+                                                f"{_HINT}", offset=chunk.offset) from None
+            order = np.lexsort((offsets, times))
+            cid_parts.append(cids[order])
+            time_parts.append(times[order])
+        if not cid_parts:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.concatenate(cid_parts), np.concatenate(time_parts)
+
+    def _chunk_batch(
+        self, chunk: ChunkIdx, channel_ids: frozenset[int], start_ns: int | None,
+        end_ns: int | None,
+    ) -> Batch | None:
+        _cids, times, offsets = self._index_entries(chunk, channel_ids, start_ns, end_ns)
+        if not len(times):
+            return None
+        content = self._chunk_content(chunk.offset)
+        return self._batch_of(chunk, content, channel_ids, times, offsets)
+
+    def _batch_of(
+        self, chunk: ChunkIdx, content: tuple[memoryview, int, int],
+        channel_ids: frozenset[int], times: npt.NDArray[np.int64],
+        offsets: npt.NDArray[np.int64],
+    ) -> Batch:
+        """The batch of the records at ``offsets`` of the decompressed chunk, each checked
+        against its index entry (opcode, length, channel, log time)."""
+        order = np.lexsort((offsets, times))  # by log time, then file order (stable)
+        times, offsets = times[order], offsets[order]
+        data, _s, size = content
+        u8 = np.frombuffer(data, np.uint8)
+        if offsets.min() < 0 or offsets.max() + 9 + MSG.size > size:
+            raise McapDamageError(chunk.offset, "a message index entry points outside its chunk")
+        head = u8[offsets[:, None] + np.arange(9 + MSG.size)]
+        lengths = head[:, 1:9].copy().view("<u8").reshape(-1).astype(np.int64)
+        cids = head[:, 9:11].copy().view("<u2").reshape(-1)
+        logged = head[:, 15:23].copy().view("<u8").reshape(-1).astype(np.int64)
+        ends = offsets + 9 + lengths
+        foreign = (cids != next(iter(channel_ids)) if len(channel_ids) == 1
+                   else ~np.isin(cids, list(channel_ids)))
+        bad = ((head[:, 0] != OP_MESSAGE) | (lengths < MSG.size) | (ends > size) | foreign
+               | (logged != times))
+        if bad.any():
+            at = int(offsets[int(np.argmax(bad))])
+            raise McapDamageError(chunk.offset, f"the message index disagrees with the record at "
+                                                f"chunk data byte {at}")
+        return Batch(buf=data, starts=offsets + 9 + MSG.size, ends=ends, log_time_ns=times)
+
+    def grouped_column_batches(
+        self,
+        groups: Sequence[frozenset[int]],
+        start_ns: int | None,
+        end_ns: int | None,
+    ) -> Iterator[tuple[int, Batch]] | None:
+        """:meth:`column_batches` of several channel groups (topics) at once, each chunk read
+        and decompressed once for all: (group index, batch), chunk by chunk; each group's
+        batches in its order. ``None`` where :meth:`column_batches` of all together is."""
+        union = frozenset().union(*groups)
+        chunks = self._column_chunks(union, start_ns, end_ns)
+        if chunks is None:
+            return None
+        return self._grouped(chunks, list(groups), union, start_ns, end_ns)
+
+    def _grouped(
+        self, chunks: list[ChunkIdx], groups: list[frozenset[int]], union: frozenset[int],
+        start_ns: int | None, end_ns: int | None,
+    ) -> Iterator[tuple[int, Batch]]:
+        for chunk in chunks:
+            try:
+                cids, times, offsets = self._index_entries(chunk, union, start_ns, end_ns)
+                if not len(times):
+                    continue
+                content = self._chunk_content(chunk.offset)
+                found = []
+                for index, ids in enumerate(groups):
+                    mine = (cids == next(iter(ids))) if len(ids) == 1 else np.isin(cids, list(ids))
+                    if mine.any():
+                        found.append((index, self._batch_of(chunk, content, ids, times[mine],
+                                                            offsets[mine])))
+            except McapDamageError as err:
+                raise RecordingError(self.path, f"chunk at byte {chunk.offset}: {err.reason}"
+                                                f"{_HINT}", offset=chunk.offset) from None
+            yield from found
 
     # -- sequential reading (no summary, or salvage) -------------------------------------------
 

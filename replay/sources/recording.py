@@ -10,6 +10,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+import numpy.typing as npt
+
 from replay.errors import RecordingError, TopicNotFoundError, brief
 from replay.sources.base import (
     Channel,
@@ -20,6 +23,18 @@ from replay.sources.base import (
     SalvageReport,
     TopicInfo,
     make_message,
+)
+from replay.sources.columns import (
+    Batch,
+    Coalescer,
+    ColumnDecodeError,
+    Columns,
+    Plan,
+    batches_of,
+    coalesced,
+    concat_columns,
+    decode_batch,
+    empty_columns,
 )
 from replay.sources.decode import ChannelDecoder, DecoderFactory
 from replay.sources.files import file_size, open_binary, os_reason, read_head
@@ -284,6 +299,125 @@ class Recording:
             return streams[0]
         return heapq.merge(*streams, key=lambda m: m.log_time_ns)
 
+    def batches(
+        self, topic: str, start: int | None = None, end: int | None = None
+    ) -> Iterator[Columns]:
+        """The messages of ``topic`` as :class:`~replay.sources.columns.Columns`, one batch
+        per MCAP chunk (or of up to 4,096 messages / 16 MiB from other storage), in the order
+        of :meth:`messages` (``start`` inclusive, ``end`` exclusive, ns). Memory is bounded by
+        a batch, not by the recording. CDR and ROS1 messages only."""
+        holders, chosen, cdr, path = self._column_setup(topic)
+        source: Iterator[Batch] | None = None
+        if len(holders) == 1:
+            backend, channels = holders[0]
+            columnar = getattr(backend, "column_batches", None)
+            if columnar is not None:
+                source = columnar(frozenset(c.id for c in channels), start, end)
+        if source is None:
+            source = batches_of((raw[1], raw[2]) for raw in self.raw_messages(topic, start, end))
+        report = holders[0][0].salvage if len(holders) == 1 and self.salvaging else None
+        for batch in coalesced(source):
+            yield from _decode_batch(chosen, batch, cdr=cdr, topic=topic, path=path,
+                                     report=report)
+
+    def message_ranks(
+        self, topics: Sequence[str], start: int | None = None, end: int | None = None
+    ) -> dict[str, npt.NDArray[np.int64]] | None:
+        """For each of ``topics``, the position of each of its messages in
+        ``messages(topics, start, end)`` (as ``enumerate`` would count them), from the MCAP
+        message indexes alone; ``None`` where those cannot tell (several files, no index,
+        overlapping chunks, salvage)."""
+        if len(self._backends) != 1 or not topics:
+            return None
+        backend = self._backends[0]
+        order_of = getattr(backend, "message_order", None)
+        if order_of is None:
+            return None
+        wanted = set(topics)
+        for name in wanted:
+            self.topic(name)
+        ids = {c.id: c.topic for c in backend.channels if c.topic in wanted}
+        found = order_of(frozenset(ids), start, end)
+        if found is None:
+            return None
+        cids, _times = found
+        out: dict[str, npt.NDArray[np.int64]] = {}
+        for name in topics:
+            mine = [cid for cid, topic in ids.items() if topic == name]
+            out[name] = np.flatnonzero(np.isin(cids, mine)).astype(np.int64)
+        return out
+
+    def topic_batches(
+        self, topics: Sequence[str], start: int | None = None, end: int | None = None
+    ) -> Iterator[Columns]:
+        """:meth:`batches` of several topics, reading each MCAP chunk once for all of them
+        (an interleaved recording holds every topic in every chunk): batches of different
+        topics interleave, each topic's come in its order."""
+        if not topics:
+            return
+        prepared = [self._column_setup(t) for t in topics]
+        grouped = None
+        if len(self._backends) == 1 and all(len(p[0]) == 1 for p in prepared):
+            backend = self._backends[0]
+            reader = getattr(backend, "grouped_column_batches", None)
+            if reader is not None:
+                groups = [frozenset(c.id for c in p[0][0][1]) for p in prepared]
+                grouped = reader(groups, start, end)
+        if grouped is None:
+            for topic in topics:
+                yield from self.batches(topic, start, end)
+            return
+        joiners = [Coalescer() for _ in topics]
+        report = None
+        for index, batch in grouped:
+            (_holders, candidates, cdr, path) = prepared[index]
+            for ready in joiners[index].add(batch):
+                yield from _decode_batch(candidates, ready, cdr=cdr, topic=topics[index],
+                                         path=path, report=report)
+        for index, joiner in enumerate(joiners):
+            (_holders, candidates, cdr, path) = prepared[index]
+            for ready in joiner.flush():
+                yield from _decode_batch(candidates, ready, cdr=cdr, topic=topics[index],
+                                         path=path, report=report)
+
+    def reads_columns(self, topic: str) -> bool:
+        """Whether :meth:`batches` can read ``topic`` (a CDR or ROS1 topic whose definition
+        columns can hold)."""
+        try:
+            self._column_setup(topic)
+        except RecordingError:
+            return False
+        return True
+
+    def _column_setup(
+        self, topic: str
+    ) -> tuple[list[tuple[ReaderBackend, list[Channel]]], list[Plan], bool, str]:
+        """The backends and channels holding ``topic``, its plans (tried in order) and
+        whether it is CDR, and the file that errors name."""
+        self.topic(topic)
+        holders = []
+        plans: list[tuple[tuple[Plan, ...], bool]] = []
+        for backend, factory in zip(self._backends, self._decoders, strict=True):
+            channels = [c for c in backend.channels if c.topic == topic]
+            if channels:
+                holders.append((backend, channels))
+                plans.extend(factory.column_plans(c) for c in channels)
+        candidates, cdr = plans[0]
+        if any(p != plans[0] for p in plans[1:]):
+            raise RecordingError(self._label, f"topic {topic}: its channels define "
+                                              f"{candidates[0].msgtype} differently; read it "
+                                              "with messages()")
+        return holders, list(candidates), cdr, holders[0][0].path
+
+    def columns(self, topic: str, start: int | None = None, end: int | None = None) -> Columns:
+        """All messages of ``topic`` in ``[start, end)`` as one
+        :class:`~replay.sources.columns.Columns` (:meth:`batches` joined)."""
+        parts = list(self.batches(topic, start, end))
+        if not parts:
+            _holders, plans, cdr, _path = self._column_setup(topic)
+            return empty_columns(plans[0], topic=topic, cdr=cdr)
+        return concat_columns(parts)
+
     def decoder(self, topic: str) -> ChannelDecoder:
         """The decoder of a topic (of its first channel), e.g. to decode raw payloads."""
         self.topic(topic)
@@ -368,6 +502,43 @@ def _skipped(report: SalvageReport, payload: bytes | memoryview, err: RecordingE
     report.skipped_bytes += len(payload)
     report.reason = report.reason or err.reason
 
+
+
+def _decode_batch(plans: list[Plan], batch: Batch, *, cdr: bool, topic: str, path: str,
+                  report: SalvageReport | None) -> Iterator[Columns]:
+    """The batch's columns with the first plan that fits (as the per-message decoder, a
+    fallback definition once taken is kept: ``plans`` loses the ones before it); a message
+    that fits none raises naming the file, topic and log time or, salvaging, is skipped and
+    counted (the others are decoded one by one)."""
+    failure: ColumnDecodeError | None = None
+    for i, plan in enumerate(plans):
+        try:
+            columns = decode_batch(plan, batch, cdr=cdr, topic=topic)
+        except ColumnDecodeError as err:
+            failure = failure or err
+            continue
+        del plans[:i]
+        yield columns
+        return
+    failure = failure or ColumnDecodeError("no definition to read")
+    index = failure.message if failure.message is not None else 0
+    log_ns = int(batch.log_time_ns[index]) if len(batch.log_time_ns) else 0
+    error = RecordingError(path, f"topic {topic}: cannot decode the {plans[0].msgtype} "
+                                 f"message at log time {log_ns} ({failure.reason})")
+    if report is None:
+        raise error from None
+    for i in range(len(batch.starts)):
+        one = Batch(buf=batch.buf, starts=batch.starts[i : i + 1], ends=batch.ends[i : i + 1],
+                    log_time_ns=batch.log_time_ns[i : i + 1])
+        for plan in plans:
+            try:
+                yield decode_batch(plan, one, cdr=cdr, topic=topic)
+                break
+            except ColumnDecodeError as err:
+                reason = err.reason
+        else:
+            _skipped(report, memoryview(batch.buf)[int(one.starts[0]) : int(one.ends[0])],
+                     RecordingError(path, f"topic {topic}: {reason}"))
 
 
 def open_recording(paths: PathLike | Sequence[PathLike], *, salvage: bool = False,
