@@ -133,6 +133,12 @@ def _summary(rec: Recording) -> dict[str, Any]:
             }
             for t in rec.topics
         ],
+        "attachments": [
+            {"name": a.name, "media_type": a.media_type, "log_time_ns": a.log_time_ns,
+             "create_time_ns": a.create_time_ns, "size_bytes": len(a.data)}
+            for a in rec.attachments
+        ],
+        "metadata": [{"name": m.name, "entries": dict(m.metadata)} for m in rec.metadata],
         "salvage": [
             {
                 "path": r.path,
@@ -181,6 +187,16 @@ def _print_info(summary: dict[str, Any]) -> None:
             )
     else:
         lines.append("topics:      none")
+    for i, a in enumerate(summary.get("attachments", [])):
+        head = "attachments:" if i == 0 else "            "
+        lines.append(f"{head} {a['name']}  {_size(a['size_bytes'])}  {a['media_type'] or '-'}  "
+                     f"log {_stamp(a['log_time_ns']).split(' UTC')[0]}")
+    for i, m in enumerate(summary.get("metadata", [])):
+        head = "metadata:   " if i == 0 else "            "
+        n = len(m["entries"])
+        keys = ", ".join(list(m["entries"])[:4]) + (", …" if n > 4 else "")
+        lines.append(f"{head} {m['name']}  {n} entr{'y' if n == 1 else 'ies'}"
+                     + (f" ({keys})" if keys else ""))
     lines.extend(_facts_lines(summary))
     click.echo("\n".join(lines))
 

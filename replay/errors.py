@@ -16,13 +16,20 @@ __all__ = [
     "ModuleConfigError",
     "OutputError",
     "RecordingError",
+    "RecordingWarning",
     "ReplayError",
     "TopicNotFoundError",
     "TransformError",
+    "UnknownEncodingError",
     "UnknownModuleError",
     "brief",
     "one_line",
 ]
+
+
+class RecordingWarning(UserWarning):
+    """A recording read, but not the way its index says (one line: the file and why); the CLI
+    prints it as a ``fusion-replay: warning:`` line."""
 
 
 WARNING_PREFIX = "fusion-replay: warning: "
@@ -81,6 +88,10 @@ class RecordingError(ReplayError):
         self.offset = offset
         where = f" at byte {offset}" if offset is not None else ""
         super().__init__(f"{self.path}{where}: {self.reason}")
+
+
+class UnknownEncodingError(RecordingError):
+    """A message encoding no decoder reads (the messages still read undecoded)."""
 
 
 class TopicNotFoundError(RecordingError):

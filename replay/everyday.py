@@ -7,6 +7,8 @@ Times (``--start``/``--end``) are seconds from the recording's start, or ``@UNIX
 
 from __future__ import annotations
 
+import base64
+import itertools
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -17,7 +19,7 @@ import click
 from replay.commands import _parse_time, report_salvage
 from replay.convert.recordings import FORMATS, CopyReport, copy_recording, format_for
 from replay.plain import plain, to_json, to_text
-from replay.sources import Recording, open_recording
+from replay.sources import RawMessage, Recording, open_recording
 
 __all__ = ["convert_bag", "convert_mcap", "convert_ros2", "echo", "filter_cmd", "reindex"]
 
@@ -52,24 +54,35 @@ def _selection(rec: Recording, topics: Sequence[str], exclude: Sequence[str]) ->
 @_end
 @click.option("--json", "as_json", is_flag=True,
               help="One JSON object per message and line (topic, msgtype, log_time_ns, "
-              "stamp_ns, data); byte arrays in base64.")
+              "publish_time_ns, sequence, stamp_ns, data); byte arrays in base64.")
+@click.option("--raw", is_flag=True,
+              help="Do not decode: print each message's bytes (hex; base64 in --json), for "
+              "any message encoding.")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="At most N messages.")
 @click.option("--full", is_flag=True, help="Print long arrays whole (text output).")
 @_salvage
 def echo(paths: Sequence[Path], topics: Sequence[str], start: str | None, end: str | None,
-         as_json: bool, limit: int | None, full: bool, salvage: bool) -> None:
+         as_json: bool, raw: bool, limit: int | None, full: bool, salvage: bool) -> None:
     """Print messages (like rostopic/ros2 topic echo), in log-time order."""
     with open_recording(list(paths), salvage=salvage) as rec:
         wanted = _selection(rec, topics, ())
-        messages = rec.messages(topics=wanted, start=_parse_time(start, rec),
-                                end=_parse_time(end, rec))  # fmt: skip
+        start_ns, end_ns = _parse_time(start, rec), _parse_time(end, rec)
         out = sys.stdout
+        if raw:
+            raws = rec.raw_messages(topics=wanted, start=start_ns, end=end_ns)
+            for item in itertools.islice(raws, limit):
+                out.write(_raw_line(item, as_json=as_json, full=full))
+            if salvage:
+                report_salvage(rec)
+            return
+        messages = rec.messages(topics=wanted, start=start_ns, end=end_ns)
         for n, msg in enumerate(messages):
             if limit is not None and n >= limit:
                 break
             if as_json:
                 doc = {"topic": msg.topic, "msgtype": msg.msgtype,
-                       "log_time_ns": msg.log_time_ns, "stamp_ns": msg.stamp_ns,
+                       "log_time_ns": msg.log_time_ns, "publish_time_ns": msg.publish_time_ns,
+                       "sequence": msg.sequence, "stamp_ns": msg.stamp_ns,
                        "data": plain(msg.data, bytes_as="base64")}  # fmt: skip
                 out.write(to_json(doc) + "\n")
                 continue
@@ -81,6 +94,27 @@ def echo(paths: Sequence[Path], topics: Sequence[str], start: str | None, end: s
             report_salvage(rec)
 
 
+_RAW_BYTES = 64
+"""``echo --raw`` prints this many bytes of a message in text (``--full``: all)."""
+
+
+def _raw_line(item: RawMessage, *, as_json: bool, full: bool) -> str:
+    """One undecoded message: a JSON line (payload in base64) or a header and hex line."""
+    ch = item.channel
+    data = bytes(item.data)
+    if as_json:
+        doc = {"topic": ch.topic, "msgtype": ch.msgtype, "encoding": ch.encoding,
+               "log_time_ns": item.log_time_ns, "publish_time_ns": item.publish_time_ns,
+               "sequence": item.sequence, "size": len(data),
+               "data_base64": base64.b64encode(data).decode("ascii")}  # fmt: skip
+        return to_json(doc) + "\n"
+    shown = data if full else data[:_RAW_BYTES]
+    more = f" … ({len(data) - len(shown)} more bytes)" if len(shown) < len(data) else ""
+    return (f"--- {ch.topic}  {ch.msgtype or '(no schema)'} [{ch.encoding}]  log "
+            f"{_secs(item.log_time_ns)}  publish {_secs(item.publish_time_ns)}  sequence "
+            f"{item.sequence}\n{len(data)} bytes: {shown.hex(' ')}{more}\n")
+
+
 def _secs(ns: int) -> str:
     s, frac = divmod(ns, 1_000_000_000)
     return f"{s}.{frac:09d}"
@@ -90,6 +124,8 @@ def _say(report: CopyReport, verb: str) -> None:
     topics = len(report.topics)
     line = (f"{verb} {report.messages} messages of {topics} topic{'s' * (topics != 1)} into "
             f"{report.out} ({report.format})")
+    if report.attachments or report.metadata:
+        line += f"; kept {report.attachments} attachments and {report.metadata} metadata records"
     if report.converted:
         line += f"; re-serialised: {', '.join(sorted(report.converted))}"
     click.echo(line, err=True)

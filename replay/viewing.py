@@ -109,7 +109,8 @@ def view_recording(
         with tqdm(total=total, unit="msg", desc="view", leave=False, disable=not progress or None
                   ) as bar:
             try:
-                messages = rec.messages(topics=topics, start=start_ns, end=end_ns)
+                messages = rec.messages(topics=topics, start=start_ns, end=end_ns,
+                                        undecodable="raw")
                 for index, msg in enumerate(messages):
                     sink.set_frame(index, stamp_ns=msg.stamp_ns, log_time_ns=msg.log_time_ns)
                     try:

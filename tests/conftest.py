@@ -10,7 +10,12 @@ from pathlib import Path
 import pytest
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-SHARED_RECORDINGS = PROJECT_ROOT.parent / "shared" / "recordings"
+SHARED_RECORDINGS = Path(
+    os.environ.get("FUSION_REPLAY_SHARED_RECORDINGS")
+    or PROJECT_ROOT.parent / "shared" / "recordings"
+)
+"""``../shared/recordings``, or where ``FUSION_REPLAY_SHARED_RECORDINGS`` says (a checkout that
+does not sit beside the shared folder)."""
 SHIPPED_RECORDINGS = PROJECT_ROOT / "recordings"
 
 

@@ -15,7 +15,10 @@ Type conversions use the recording's own message definitions and rosbags' messag
 (the one ``rosbags-convert`` uses), so custom types convert too. JSON and protobuf messages have
 no ROS form: writing them into a bag is an error naming the topic. The output is written under
 a temporary name and renamed when complete; an existing output is never overwritten, an input
-never touched. Channel metadata (QoS profiles, latching) is not carried over.
+never touched. An MCAP output keeps each message's publish time and sequence, each channel's
+metadata map (QoS profiles, latching), and the recording's attachments and metadata records;
+a bag has no place for attachments or metadata records, so writing them into one warns that
+they are left out.
 """
 
 from __future__ import annotations
@@ -23,13 +26,15 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 from replay.convert.errors import ConversionError
-from replay.sources import Channel, Recording
+from replay.errors import RecordingWarning
+from replay.sources import Attachment, Channel, MetadataRecord, Recording
 
 __all__ = ["FORMATS", "CopyReport", "copy_recording", "format_for"]
 
@@ -47,6 +52,8 @@ class CopyReport:
     format: str
     messages: int = 0
     topics: dict[str, int] = field(default_factory=dict)
+    attachments: int = 0
+    metadata: int = 0
     converted: set[str] = field(default_factory=set)
     """Topics whose messages were re-serialised (ROS1 ↔ CDR)."""
 
@@ -167,8 +174,14 @@ class _Out:
     def register(self, channel: Channel, probe: bytes | None) -> tuple[Any, Convert]:
         raise NotImplementedError
 
-    def write(self, handle: Any, log_time_ns: int, data: bytes | memoryview) -> None:
+    def write(self, handle: Any, log_time_ns: int, data: bytes | memoryview, *,
+              publish_time_ns: int, sequence: int) -> None:
         raise NotImplementedError
+
+    def extras(self, attachments: Iterable[Attachment],
+               metadata: Iterable[MetadataRecord]) -> bool:
+        """Write the attachments and metadata records; ``False`` where the format has none."""
+        return False
 
     def close(self) -> None:
         raise NotImplementedError
@@ -206,17 +219,30 @@ class _McapOut(_Out):
         name = msgtype.replace("/msg/", "/") if encoding == "ros1" else msgtype
         key = (name, schema_encoding, bytes(schema))
         sid = self._schemas.get(key)
-        if sid is None:
+        if sid is None and not any(key):
+            sid = 0  # a schemaless channel stays schemaless
+        elif sid is None:
             sid = self._writer.register_schema(name=name, encoding=schema_encoding,
                                                data=bytes(schema))  # fmt: skip
             self._schemas[key] = sid
         cid = self._writer.register_channel(topic=channel.topic, message_encoding=encoding,
-                                            schema_id=sid)  # fmt: skip
+                                            schema_id=sid,
+                                            metadata=dict(channel.metadata))  # fmt: skip
         return cid, convert
 
-    def write(self, handle: Any, log_time_ns: int, data: bytes | memoryview) -> None:
+    def write(self, handle: Any, log_time_ns: int, data: bytes | memoryview, *,
+              publish_time_ns: int, sequence: int) -> None:
         self._writer.add_message(channel_id=handle, log_time=log_time_ns, data=bytes(data),
-                                 publish_time=log_time_ns)  # fmt: skip
+                                 publish_time=publish_time_ns, sequence=sequence)
+
+    def extras(self, attachments: Iterable[Attachment],
+               metadata: Iterable[MetadataRecord]) -> bool:
+        for a in attachments:
+            self._writer.add_attachment(create_time=a.create_time_ns, log_time=a.log_time_ns,
+                                        name=a.name, media_type=a.media_type, data=a.data)
+        for m in metadata:
+            self._writer.add_metadata(name=m.name, data=dict(m.metadata))
+        return True
 
     def close(self) -> None:
         try:
@@ -264,7 +290,8 @@ class _RosbagOut(_Out):
             self._conns[key] = conn
         return conn, convert
 
-    def write(self, handle: Any, log_time_ns: int, data: bytes | memoryview) -> None:
+    def write(self, handle: Any, log_time_ns: int, data: bytes | memoryview, *,
+              publish_time_ns: int, sequence: int) -> None:
         self._writer.write(handle, log_time_ns, bytes(data))
 
     def close(self) -> None:
@@ -346,11 +373,20 @@ def copy_recording(
             except (SerdeError, ValueError, IndexError, KeyError, TypeError) as err:
                 raise ConversionError(f"topic {ch.topic} at log time {raw.log_time_ns}: cannot "
                                       f"convert {ch.msgtype} ({err})") from None  # fmt: skip
-            writer.write(handle, raw.log_time_ns, payload)
+            writer.write(handle, raw.log_time_ns, payload, publish_time_ns=raw.publish_time_ns,
+                         sequence=raw.sequence)
             report.messages += 1
             report.topics[ch.topic] = report.topics.get(ch.topic, 0) + 1
             if progress is not None:
                 progress(1)
+        attachments, metadata = rec.attachments, rec.metadata
+        if writer.extras(attachments, metadata):
+            report.attachments, report.metadata = len(attachments), len(metadata)
+        elif attachments or metadata:
+            warnings.warn(RecordingWarning(
+                f"{out}: a {fmt} recording cannot hold attachments or metadata records: "
+                f"{len(attachments)} attachments and {len(metadata)} metadata records left out"),
+                stacklevel=2)
         writer.close()
     except (Writer1Error, Writer2Error, OSError) as err:
         _discard(partial)

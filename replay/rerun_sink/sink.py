@@ -35,7 +35,7 @@ from replay.rerun_sink.stream import (
     topic_entity,
     viewer_executable,
 )
-from replay.sources.base import Message
+from replay.sources.base import Message, Undecoded
 from replay.tf import StaticTransform
 from replay.tf_links import unlinked_frames, unlinked_warning
 
@@ -318,7 +318,11 @@ class RerunSink:
         if entity is None:
             entity = out.topic_entities[msg.topic] = topic_entity(msg.topic)
         try:
-            if convert is not None:
+            if isinstance(msg.data, Undecoded):  # an encoding no decoder reads: its bytes
+                text = msg.data.text
+                if out.text_changed(f"{entity}/text", text):
+                    out.stream.log(f"{entity}/text", rr.TextLog(text[:2000]))
+            elif convert is not None:
                 convert(out, msg, entity)
             elif not show_generic(out, msg, entity):
                 return False

@@ -2,15 +2,27 @@
 
 from __future__ import annotations
 
-from replay.sources.base import Channel, Message, RawMessage, SalvageReport, TopicInfo
+from replay.sources.base import (
+    Attachment,
+    Channel,
+    Message,
+    MetadataRecord,
+    RawMessage,
+    SalvageReport,
+    TopicInfo,
+    Undecoded,
+)
 from replay.sources.recording import Recording, open_recording
 
 __all__ = [
+    "Attachment",
     "Channel",
     "Message",
+    "MetadataRecord",
     "RawMessage",
     "Recording",
     "SalvageReport",
     "TopicInfo",
+    "Undecoded",
     "open_recording",
 ]

@@ -5,21 +5,24 @@ Readers never import each other; they share these types only (the rosbags ``inte
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
 from replay.sources._fast import fast_constructor
 
 __all__ = [
+    "Attachment",
     "BackendBase",
     "Channel",
     "Message",
+    "MetadataRecord",
     "RawItem",
     "RawMessage",
     "ReaderBackend",
     "SalvageReport",
     "TopicInfo",
+    "Undecoded",
 ]
 
 
@@ -60,6 +63,10 @@ class Message:
     stamp_ns: int
     """The header stamp where the message has one, else the log time."""
     data: Any
+    publish_time_ns: int = 0
+    """When the message was published (MCAP's ``publish_time``; ROS bags: the log time)."""
+    sequence: int = 0
+    """The publisher's sequence number (MCAP's ``sequence``; 0 where the format has none)."""
 
 
 def _message_constructor() -> Any:
@@ -67,7 +74,8 @@ def _message_constructor() -> Any:
 
 
 make_message = _message_constructor()
-"""``make_message(topic, msgtype, log_time_ns, stamp_ns, data)``: the readers' fast path."""
+"""``make_message(topic, msgtype, log_time_ns, stamp_ns, data, publish_time_ns, sequence)``:
+the readers' fast path."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -84,6 +92,8 @@ class Channel:
     count: int
     first_ns: int | None
     last_ns: int | None
+    metadata: Mapping[str, str] = field(default_factory=dict, hash=False)
+    """The channel's metadata map (MCAP; empty for the other formats)."""
 
 
 class RawMessage(NamedTuple):
@@ -92,6 +102,45 @@ class RawMessage(NamedTuple):
     channel: Channel
     log_time_ns: int
     data: bytes | memoryview
+    publish_time_ns: int
+    sequence: int
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Undecoded:
+    """The payload of a message whose encoding no decoder reads (``Recording.messages(...,
+    undecodable="raw")``): its bytes as recorded."""
+
+    encoding: str
+    data: bytes
+
+    @property
+    def text(self) -> str:
+        """The bytes as text: UTF-8 where they are, else hex."""
+        try:
+            text = self.data.decode()
+        except UnicodeDecodeError:
+            return self.data.hex(" ")
+        return text if text.isprintable() or not text else self.data.hex(" ")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Attachment:
+    """A file attached to a recording (an MCAP attachment record)."""
+
+    name: str
+    media_type: str
+    log_time_ns: int
+    create_time_ns: int
+    data: bytes
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MetadataRecord:
+    """A named string map stored in a recording (an MCAP metadata record)."""
+
+    name: str
+    metadata: Mapping[str, str] = field(hash=False)
 
 
 @dataclass(slots=True, kw_only=True)
@@ -108,8 +157,9 @@ class SalvageReport:
         return self.skipped_bytes > 0 or self.skipped_records > 0 or bool(self.reason)
 
 
-RawItem = tuple[Channel, int, bytes | memoryview]
-"""What a backend yields: channel, log time (ns), payload. Plain tuples: this is the hot loop."""
+RawItem = tuple[Channel, int, bytes | memoryview, int, int]
+"""What a backend yields: channel, log time (ns), payload, publish time (ns), sequence. Plain
+tuples: this is the hot loop."""
 
 
 class BackendBase:
@@ -127,6 +177,14 @@ class BackendBase:
     @property
     def salvage(self) -> SalvageReport | None:
         return self._salvage
+
+    def attachments(self) -> tuple[Attachment, ...]:
+        """The file's attachments (none but in MCAP)."""
+        return ()
+
+    def metadata(self) -> tuple[MetadataRecord, ...]:
+        """The file's metadata records (none but in MCAP)."""
+        return ()
 
 
 class ReaderBackend(Protocol):
@@ -147,5 +205,9 @@ class ReaderBackend(Protocol):
         start_ns: int | None,
         end_ns: int | None,
     ) -> Iterator[RawItem]: ...
+
+    def attachments(self) -> tuple[Attachment, ...]: ...
+
+    def metadata(self) -> tuple[MetadataRecord, ...]: ...
 
     def close(self) -> None: ...

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
-from replay.errors import RecordingError, brief
+from replay.errors import RecordingError, UnknownEncodingError, brief
 from replay.sources.base import Channel
 from replay.sources.ros1_backend import normalize_ros1_type
 from replay.sources.typestores import VISION_MSGS_ROS2, ros1_typestore, ros2_typestore
@@ -204,8 +204,9 @@ class DecoderFactory:
             return ChannelDecoder(channel.topic, channel.msgtype, decode_json, _json_stamp, False)
         if encoding == "protobuf":
             return self._build_protobuf(channel)
-        raise RecordingError(
-            self.path, f"topic {channel.topic}: unsupported message encoding {encoding!r}"
+        raise UnknownEncodingError(
+            self.path, f"topic {channel.topic}: cannot decode message encoding {encoding!r} "
+                       "(cdr, ros1, json and protobuf decode; echo --raw prints the bytes)",
         )
 
     def _build_protobuf(self, channel: Channel) -> ChannelDecoder:

@@ -23,6 +23,7 @@ import itertools
 import mmap
 import os
 import struct
+import warnings
 import zlib
 from collections.abc import Callable, Iterator
 from operator import itemgetter
@@ -30,15 +31,24 @@ from pathlib import Path
 
 import numpy as np
 
-from replay.errors import RecordingError
+from replay.errors import RecordingError, RecordingWarning
 from replay.progress import bytes_bar
-from replay.sources.base import BackendBase, Channel, RawItem, SalvageReport
+from replay.sources.base import (
+    Attachment,
+    BackendBase,
+    Channel,
+    MetadataRecord,
+    RawItem,
+    SalvageReport,
+)
 from replay.sources.compression import decompress, decompress_prefix
 from replay.sources.files import file_size, open_binary, os_reason
 from replay.sources.mcap_records import (
     FOOTER,
     MAGIC,
     MSG,
+    OP_ATTACHMENT,
+    OP_ATTACHMENT_INDEX,
     OP_CHANNEL,
     OP_CHUNK,
     OP_CHUNK_INDEX,
@@ -47,6 +57,8 @@ from replay.sources.mcap_records import (
     OP_HEADER,
     OP_MESSAGE,
     OP_MESSAGE_INDEX,
+    OP_METADATA,
+    OP_METADATA_INDEX,
     OP_SCHEMA,
     OP_STATISTICS,
     REC,
@@ -58,9 +70,14 @@ from replay.sources.mcap_records import (
     ChunkIdx,
     McapDamageError,
     Schema,
+    Statistics,
+    parse_attachment,
+    parse_attachment_index,
     parse_channel,
     parse_chunk,
     parse_chunk_index,
+    parse_metadata,
+    parse_metadata_index,
     parse_schema,
     parse_statistics,
     records,
@@ -80,6 +97,15 @@ Unit = tuple[int, memoryview | bytes, int, int]
 
 def _no_progress(_n: int) -> None:
     return None
+
+
+class _IncompleteError(McapDamageError):
+    """The summary lacks what the data section holds (internal: the reader falls back)."""
+
+
+def _ids(ids: list[int]) -> str:
+    shown = ", ".join(str(i) for i in ids[:5])
+    return shown + (f" and {len(ids) - 5} more" if len(ids) > 5 else "")
 
 
 class McapBackend(BackendBase):
@@ -102,6 +128,15 @@ class McapBackend(BackendBase):
         self._known: dict[int, int] = {}
         self._orphans: dict[int, int] = {}
         self._indexed = False
+        self._data_offset = 0
+        self._summary_start = 0
+        self._stats: Statistics | None = None
+        self._attachment_index: list[int] = []
+        self._metadata_index: list[int] = []
+        self._extras: tuple[list[int], list[int]] | None = None
+        """Offsets of the attachment and metadata records (found by a scan or an index)."""
+        self._fell_back = ""
+        """Why the summary was not used (empty: it was, or there is none)."""
         self._sequential_sorted = True
         self._progress: Callable[[int], None] = _no_progress
         self._file = open_binary(path)
@@ -116,8 +151,14 @@ class McapBackend(BackendBase):
                 if salvage:
                     self._hints = self._chunk_hints()
                     self._scan()
-                elif not self._read_summary():
-                    self._scan()
+                else:
+                    try:
+                        indexed = self._read_summary()
+                    except _IncompleteError as err:
+                        self._fall_back(err.reason)
+                    else:
+                        if not indexed:
+                            self._scan()
             except McapDamageError as err:
                 raise RecordingError(self.path, err.reason + _HINT, offset=err.offset) from None
         except OSError as err:
@@ -174,7 +215,7 @@ class McapBackend(BackendBase):
         if not data_start <= summary_start <= tail:
             raise McapDamageError(tail, f"the footer places the summary at byte {summary_start}, "
                                         "outside the file")
-        stats_counts: dict[int, int] | None = None
+        self._data_offset, self._summary_start = data_start, summary_start
         for op, start, stop in records(buf, summary_start, tail):
             if op == OP_SCHEMA:
                 schema = parse_schema(buf, start, stop)
@@ -189,16 +230,52 @@ class McapBackend(BackendBase):
                                                  "outside the data section")
                 self._chunks.append(chunk)
             elif op == OP_STATISTICS:
-                stats_counts = parse_statistics(buf, start, stop)
+                self._stats = parse_statistics(buf, start, stop)
+            elif op == OP_ATTACHMENT_INDEX:
+                self._attachment_index.append(parse_attachment_index(buf, start, stop).offset)
+            elif op == OP_METADATA_INDEX:
+                self._metadata_index.append(parse_metadata_index(buf, start, stop).offset)
         if not self._chunks:
             self._schemas.clear()
             self._channels.clear()
             return False
+        self._check_summary()
         self._indexed = True
         self._chunks.sort(key=lambda c: (c.start_ns, c.offset))
-        self._index_times(stats_counts)
+        self._index_times(self._stats)
         self._drop_pages()
         return True
+
+    def _check_summary(self) -> None:
+        """Raise :class:`_IncompleteError` where the summary lacks a schema or channel that the spec
+        says it MUST repeat for indexed chunks, or its statistics count more than it lists."""
+        indexed = sorted({cid for c in self._chunks for cid in c.index_offsets})
+        lacking = [cid for cid in indexed if cid not in self._channels]
+        if lacking:
+            raise _IncompleteError(0, f"the summary lacks the channel records of channel "
+                                 f"{_ids(lacking)} (its chunk index lists them)")
+        stats = self._stats
+        if stats is not None and stats.channel_count > len(self._channels):
+            raise _IncompleteError(0, f"the summary lists {len(self._channels)} of the "
+                                 f"{stats.channel_count} channels its statistics count")
+        schemaless = sorted({c.schema_id for c in self._channels.values()
+                             if c.schema_id and c.schema_id not in self._schemas})
+        if schemaless:
+            raise _IncompleteError(0, f"the summary lacks the schema records of schema "
+                                 f"{_ids(schemaless)} (its channels use them)")
+
+    def _fall_back(self, why: str) -> None:
+        """Read the data section front to back: the summary cannot be trusted (``why``)."""
+        warnings.warn(RecordingWarning(f"{self.path}: {why}; read front to back instead"),
+                      stacklevel=2)
+        self._fell_back = why
+        self._schemas.clear()
+        self._channels.clear()
+        self._chunks.clear()
+        self._stats = None
+        self._attachment_index.clear()
+        self._metadata_index.clear()
+        self._scan()
 
     def _chunk_hints(self) -> list[int]:
         """Chunk offsets from the summary, where it can be read (salvage resumes there); the
@@ -239,7 +316,7 @@ class McapBackend(BackendBase):
                       record=record, records=0)
         return expected
 
-    def _index_times(self, stats_counts: dict[int, int] | None) -> None:
+    def _index_times(self, stats: Statistics | None) -> None:
         """Per-channel counts and first/last log times from the message index records."""
         have_index = all(c.index_length > 0 or not c.index_offsets for c in self._chunks)
         if have_index and any(c.index_offsets for c in self._chunks):
@@ -255,19 +332,30 @@ class McapBackend(BackendBase):
                 block = self._pread(base, stop - base)
                 for cid, off in chunk.index_offsets.items():
                     self._count_index(block, off - base, off, cid)
+            total = sum(c.count for c in self._channels.values())
+            if stats is not None and stats.message_count != total:
+                raise _IncompleteError(0, f"the message indexes list {total} messages, the "
+                                     f"statistics {stats.message_count}")
             return
-        # No message indexes: counts from statistics, times from one pass over the chunks.
+        # No message indexes: one pass over the chunks (a message on a channel the summary does
+        # not list makes the reader fall back).
         self._channel_objs = self._make_channels()
-        for chan, log_ns, _payload in self.raw_messages(None, None, None):
-            channel = self._channels[chan.id]
-            channel.count += 1
-            if channel.first_ns is None:
-                channel.first_ns = log_ns
-            channel.last_ns = log_ns
-        if stats_counts:
-            for cid, count in stats_counts.items():
-                if cid in self._channels:
-                    self._channels[cid].count = count
+        for chunk in self._chunks:
+            try:
+                content = self._chunk_content(chunk.offset)
+            except RecordingError as err:
+                raise McapDamageError(chunk.offset, err.reason) from None
+            for chan, log_ns, *_rest in self._chunk_messages(content, None, None, None):
+                channel = self._channels[chan.id]
+                channel.count += 1
+                channel.first_ns = log_ns if channel.first_ns is None else min(
+                    channel.first_ns, log_ns)
+                channel.last_ns = log_ns if channel.last_ns is None else max(
+                    channel.last_ns, log_ns)
+        total = sum(c.count for c in self._channels.values())
+        if stats is not None and stats.message_count != total:
+            raise _IncompleteError(0, f"the chunks hold {total} messages, the statistics count "
+                                 f"{stats.message_count}")
 
     def _count_index(self, block: bytes, at: int, offset: int, cid: int) -> None:
         """Count one message index record (``block[at:]``, file ``offset``)."""
@@ -289,8 +377,10 @@ class McapBackend(BackendBase):
         channel.last_ns = hi if channel.last_ns is None else max(channel.last_ns, hi)
 
     def _scan(self) -> None:
-        """Sequential pass over a file without a usable summary: channels, counts, times."""
+        """Sequential pass over a file without a usable summary: channels, counts, times, and
+        where the attachments and metadata records are."""
         self._indexed = False
+        self._extras = ([], [])
         with bytes_bar(f"scanning {Path(self.path).name}", len(self._buf)) as update:
             self._progress = update
             for _ in self._iter_sequential(None, None, None, count_only=True):
@@ -320,8 +410,74 @@ class McapBackend(BackendBase):
                 count=rec.count,
                 first_ns=rec.first_ns,
                 last_ns=rec.last_ns,
+                metadata=dict(rec.metadata),
             )
         return out
+
+    # -- attachments and metadata -------------------------------------------------------------
+
+    @property
+    def fell_back(self) -> str:
+        """Why the summary was not used and the file was read front to back ("": it was)."""
+        return self._fell_back
+
+    def _extra_offsets(self) -> tuple[list[int], list[int]]:
+        """Where the attachment and metadata records are: from the scan, from the summary's
+        indexes where its statistics confirm them, else from a walk over the data section's
+        records (each record's header only: chunks are skipped, not read)."""
+        if self._extras is not None:
+            return self._extras
+        stats = self._stats
+        if stats is not None and (stats.attachment_count, stats.metadata_count) == (
+            len(self._attachment_index), len(self._metadata_index)
+        ):
+            self._extras = (sorted(self._attachment_index), sorted(self._metadata_index))
+            return self._extras
+        found: tuple[list[int], list[int]] = ([], [])
+        pos, stop = self._data_offset, self._summary_start or len(self._buf)
+        while pos + 9 <= stop:
+            op, length = REC.unpack_from(self._pread(pos, 9))
+            if op in (OP_DATA_END, OP_FOOTER):
+                break
+            if op in (OP_ATTACHMENT, OP_METADATA):
+                found[op == OP_METADATA].append(pos)
+            pos += 9 + length
+        self._extras = found
+        return found
+
+    def _record_at(self, offset: int, opcode: int) -> tuple[bytes, int]:
+        """The content of the record at ``offset``, which must have ``opcode``."""
+        op, length = REC.unpack_from(self._pread(offset, 9))
+        if op != opcode:
+            raise RecordingError(self.path, f"no record of opcode {opcode} where the summary "
+                                            f"says one is (opcode {op})", offset=offset)
+        return self._pread(offset + 9, length), length
+
+    def attachments(self) -> tuple[Attachment, ...]:
+        out = []
+        for offset in self._extra_offsets()[0]:
+            content, length = self._record_at(offset, OP_ATTACHMENT)
+            try:
+                rec = parse_attachment(content, 0, length)
+            except McapDamageError as err:
+                raise RecordingError(self.path, f"attachment: {err.reason}",
+                                     offset=offset) from None
+            out.append(Attachment(name=rec.name, media_type=rec.media_type,
+                                  log_time_ns=rec.log_ns, create_time_ns=rec.create_ns,
+                                  data=rec.data))
+        return tuple(out)
+
+    def metadata(self) -> tuple[MetadataRecord, ...]:
+        out = []
+        for offset in self._extra_offsets()[1]:
+            content, length = self._record_at(offset, OP_METADATA)
+            try:
+                rec = parse_metadata(content, 0, length)
+            except McapDamageError as err:
+                raise RecordingError(self.path, f"metadata: {err.reason}",
+                                     offset=offset) from None
+            out.append(MetadataRecord(name=rec.name, metadata=rec.metadata))
+        return tuple(out)
 
     # -- reading -----------------------------------------------------------------------------
 
@@ -393,7 +549,7 @@ class McapBackend(BackendBase):
                 (_op, length) = rec(data, pos)
                 pos += 9 + length
                 continue
-            _op, length, cid, _seq, log_ns, _pub = rec_msg(data, pos)
+            _op, length, cid, seq, log_ns, pub = rec_msg(data, pos)
             s, e = pos + 9, pos + 9 + length
             if e > stop:
                 raise McapDamageError(pos)
@@ -404,12 +560,12 @@ class McapBackend(BackendBase):
                 continue
             channel = channels.get(cid)
             if channel is None:
-                raise McapDamageError(s, f"a message on channel {cid}, which no channel record "
-                                         "defines")
+                raise _IncompleteError(s, f"a message on channel {cid}, which no channel record "
+                                     "defines")
             if log_ns < last:
                 ordered = False
             last = log_ns
-            append((channel, log_ns, data[s + body : e]))
+            append((channel, log_ns, data[s + body : e], pub, seq))
         if pos > stop:
             raise McapDamageError(stop)
         if not ordered:
@@ -486,7 +642,7 @@ class McapBackend(BackendBase):
         With ``count_only`` it fills in the channel table and counts (and, salvaging, the
         report) and yields nothing.
         """
-        pending: list[tuple[int, int, int, memoryview | bytes]] = []
+        pending: list[tuple[int, int, int, memoryview | bytes, int, int]] = []
         order = 0
         # Per record of the data section (a chunk or a lone message): its time span, to tell
         # whether yielding sorted per record is globally sorted.
@@ -501,10 +657,13 @@ class McapBackend(BackendBase):
             elif op == OP_CHANNEL:
                 channel = parse_channel(data, s, e)
                 self._channels.setdefault(channel.id, channel)
+            elif op in (OP_ATTACHMENT, OP_METADATA):
+                if count_only and data is self._buf and self._extras is not None:
+                    self._extras[op == OP_METADATA].append(s - 9)
             elif op == OP_MESSAGE:
                 if e - s < MSG.size:
                     raise McapDamageError(s, "a message record too short for its header")
-                cid, _seq, log_ns, _pub = MSG.unpack_from(data, s)
+                cid, seq, log_ns, pub = MSG.unpack_from(data, s)
                 order += 1
                 if count_only:
                     span[0] = min(span[0], log_ns)
@@ -523,7 +682,7 @@ class McapBackend(BackendBase):
                     end_ns is not None and log_ns >= end_ns
                 ):
                     return
-                pending.append((log_ns, order, cid, data[s + MSG.size : e]))
+                pending.append((log_ns, order, cid, data[s + MSG.size : e], pub, seq))
 
         for _unit, data, s0, e0 in self._units(record=count_only):
             for op, s, e in records(data, s0, e0):
@@ -539,10 +698,10 @@ class McapBackend(BackendBase):
                 span[0], span[1] = 1 << 64, -1
             if pending and not count_only:
                 pending.sort()
-                for log_ns, _o, cid, payload in pending:
+                for log_ns, _o, cid, payload, pub, seq in pending:
                     channel = self._channel_objs.get(cid)
                     if channel is not None:
-                        yield (channel, log_ns, payload)
+                        yield (channel, log_ns, payload, pub, seq)
                     elif self._salvage is None:
                         raise RecordingError(self.path, f"a message on channel {cid}, which no "
                                                         "channel record defines")
@@ -585,7 +744,8 @@ class McapBackend(BackendBase):
             if channel is None or (channel_ids is not None and cid not in channel_ids):
                 continue
             (length,) = U64.unpack_from(data, s - 8)
-            yield (channel, log_ns, data[s + MSG.size : s + length])
+            _cid, seq, _log, pub = MSG.unpack_from(data, s)
+            yield (channel, log_ns, data[s + MSG.size : s + length], pub, seq)
 
     def _units(self, *, record: bool) -> Iterator[Unit]:
         """Each chunk's intact records, and each intact lone record, of the data section.

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 __all__ = [
     "MAGIC",
+    "OP_ATTACHMENT",
+    "OP_ATTACHMENT_INDEX",
     "OP_CHANNEL",
     "OP_CHUNK",
     "OP_CHUNK_INDEX",
@@ -22,16 +24,27 @@ __all__ = [
     "OP_HEADER",
     "OP_MESSAGE",
     "OP_MESSAGE_INDEX",
+    "OP_METADATA",
+    "OP_METADATA_INDEX",
     "OP_SCHEMA",
     "OP_STATISTICS",
+    "AttachmentIdx",
+    "AttachmentRec",
     "ChannelRec",
     "ChunkHeader",
     "ChunkIdx",
     "McapDamageError",
+    "MetadataIdx",
+    "MetadataRec",
     "Schema",
+    "Statistics",
+    "parse_attachment",
+    "parse_attachment_index",
     "parse_channel",
     "parse_chunk",
     "parse_chunk_index",
+    "parse_metadata",
+    "parse_metadata_index",
     "parse_schema",
     "parse_statistics",
     "records",
@@ -41,7 +54,8 @@ __all__ = [
 MAGIC = b"\x89MCAP0\r\n"
 
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
-OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_DATA_END = 7, 8, 11, 15
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 7, 8, 9, 10
+OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_DATA_END = 11, 12, 13, 15
 
 REC = struct.Struct("<BQ")
 U16 = struct.Struct("<H")
@@ -53,7 +67,9 @@ CHUNK = struct.Struct("<QQQI")
 FOOTER = struct.Struct("<QQI")
 _CHUNK_INDEX = struct.Struct("<QQQQ")
 _PAIR = struct.Struct("<HQ")
-_STATS_FIXED = 8 + 2 + 4 + 4 + 4 + 4 + 8 + 8
+_STATS = struct.Struct("<QHIIIIQQ")
+_TIMES = struct.Struct("<QQ")
+_ATTACHMENT_INDEX = struct.Struct("<QQQQQ")
 
 
 class McapDamageError(Exception):
@@ -105,6 +121,7 @@ class ChannelRec:
     schema_id: int
     topic: str
     message_encoding: str
+    metadata: dict[str, str] = field(default_factory=dict)
     count: int = 0
     first_ns: int | None = None
     last_ns: int | None = None
@@ -118,6 +135,50 @@ class ChunkIdx:
     length: int
     index_offsets: dict[int, int] = field(default_factory=dict)
     index_length: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Statistics:
+    """A statistics record: what the writer counted."""
+
+    message_count: int
+    schema_count: int
+    channel_count: int
+    attachment_count: int
+    metadata_count: int
+    chunk_count: int
+    start_ns: int
+    end_ns: int
+    channel_counts: dict[int, int]
+
+
+@dataclass(frozen=True, slots=True)
+class AttachmentRec:
+    log_ns: int
+    create_ns: int
+    name: str
+    media_type: str
+    data: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class AttachmentIdx:
+    offset: int
+    length: int
+    name: str
+
+
+@dataclass(frozen=True, slots=True)
+class MetadataRec:
+    name: str
+    metadata: dict[str, str]
+
+
+@dataclass(frozen=True, slots=True)
+class MetadataIdx:
+    offset: int
+    length: int
+    name: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,11 +206,53 @@ def parse_schema(buf: memoryview | bytes, pos: int, end: int) -> Schema:
     return Schema(sid, name, enc, data)
 
 
+def _string_map(buf: memoryview | bytes, pos: int, end: int) -> tuple[dict[str, str], int]:
+    """A ``u32`` byte-length-prefixed map of string → string, and where it ends."""
+    (nbytes,) = _fixed(U32, buf, pos, end)
+    pos += 4
+    stop = pos + nbytes
+    if stop > end:
+        raise McapDamageError(pos, f"a map of {nbytes} bytes does not fit its record")
+    out = {}
+    while pos < stop:
+        key, pos = string(buf, pos, stop)
+        value, pos = string(buf, pos, stop)
+        out[key] = value
+    return out, stop
+
+
 def parse_channel(buf: memoryview | bytes, pos: int, end: int) -> ChannelRec:
     cid, sid = _fixed(struct.Struct("<HH"), buf, pos, end)
     topic, pos = string(buf, pos + 4, end)
     enc, pos = string(buf, pos, end)
-    return ChannelRec(cid, sid, topic, enc)
+    metadata, _ = _string_map(buf, pos, end)
+    return ChannelRec(cid, sid, topic, enc, metadata)
+
+
+def parse_attachment(buf: memoryview | bytes, pos: int, end: int) -> AttachmentRec:
+    log_ns, create_ns = _fixed(_TIMES, buf, pos, end)
+    name, pos = string(buf, pos + _TIMES.size, end)
+    media_type, pos = string(buf, pos, end)
+    data, _ = _blob(buf, pos, end, U64)
+    return AttachmentRec(log_ns, create_ns, name, media_type, data)
+
+
+def parse_attachment_index(buf: memoryview | bytes, pos: int, end: int) -> AttachmentIdx:
+    offset, length, _log, _create, _size = _fixed(_ATTACHMENT_INDEX, buf, pos, end)
+    name, _ = string(buf, pos + _ATTACHMENT_INDEX.size, end)
+    return AttachmentIdx(offset, length, name)
+
+
+def parse_metadata(buf: memoryview | bytes, pos: int, end: int) -> MetadataRec:
+    name, pos = string(buf, pos, end)
+    metadata, _ = _string_map(buf, pos, end)
+    return MetadataRec(name, metadata)
+
+
+def parse_metadata_index(buf: memoryview | bytes, pos: int, end: int) -> MetadataIdx:
+    offset, length = _fixed(_TIMES, buf, pos, end)
+    name, _ = string(buf, pos + _TIMES.size, end)
+    return MetadataIdx(offset, length, name)
 
 
 def _pairs(buf: memoryview | bytes, pos: int, end: int) -> tuple[dict[int, int], int]:
@@ -172,11 +275,14 @@ def parse_chunk_index(buf: memoryview | bytes, pos: int, end: int) -> ChunkIdx:
     return ChunkIdx(start_ns, end_ns, offset, length, offsets, index_length)
 
 
-def parse_statistics(buf: memoryview | bytes, pos: int, end: int) -> dict[int, int]:
-    if pos + _STATS_FIXED > end:
+def parse_statistics(buf: memoryview | bytes, pos: int, end: int) -> Statistics:
+    if pos + _STATS.size > end:
         raise McapDamageError(pos, "a statistics record is too short")
-    counts, _ = _pairs(buf, pos + _STATS_FIXED, end)
-    return counts
+    messages, schemas, channels, attachments, metadata, chunks, start_ns, end_ns = (
+        _STATS.unpack_from(buf, pos))
+    counts, _ = _pairs(buf, pos + _STATS.size, end)
+    return Statistics(messages, schemas, channels, attachments, metadata, chunks, start_ns,
+                      end_ns, counts)
 
 
 def parse_chunk(buf: memoryview | bytes, pos: int, end: int) -> ChunkHeader:

@@ -4,21 +4,31 @@ from __future__ import annotations
 
 import heapq
 import os
+import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from operator import itemgetter
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from replay.errors import RecordingError, TopicNotFoundError, brief
+from replay.errors import (
+    RecordingError,
+    RecordingWarning,
+    TopicNotFoundError,
+    UnknownEncodingError,
+    brief,
+)
 from replay.sources.base import (
+    Attachment,
     Channel,
     Message,
+    MetadataRecord,
     RawItem,
     RawMessage,
     ReaderBackend,
     SalvageReport,
     TopicInfo,
+    Undecoded,
     make_message,
 )
 from replay.sources.decode import ChannelDecoder, DecoderFactory
@@ -108,11 +118,82 @@ def _backends_for(
     if path.is_dir() or path.name == "metadata.yaml":
         directory = path if path.is_dir() else path.parent
         files, info = storage_files(directory)
-        return [
-            _open_file(f, salvage=salvage, in_bag=True, bag_info=info, tmp=tmp, notes=notes)
-            for f in files
-        ]
+        opened: list[tuple[ReaderBackend, str | None]] = []
+        try:
+            for f in files:
+                opened.append(_open_file(f, salvage=salvage, in_bag=True, bag_info=info,
+                                         tmp=tmp, notes=notes))
+        except BaseException:
+            for backend, _distro in opened:
+                backend.close()
+            raise
+        disagreement = metadata_disagreement(info, [b for b, _ in opened])
+        if disagreement:
+            warnings.warn(RecordingWarning(
+                f"{directory}: {disagreement}; read by the storage files"),
+                stacklevel=2)
+        return opened
     return [_open_file(path, salvage=salvage, in_bag=False, tmp=tmp)]
+
+
+def _int(value: object) -> int | None:
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def metadata_disagreement(info: dict[str, Any], backends: Sequence[ReaderBackend]) -> str:
+    """Where a ROS2 bag's ``metadata.yaml`` disagrees with its storage files (message count,
+    topics and types, per-topic counts, time range), as one phrase; "" where it agrees or says
+    nothing. The storage is what the reader reads."""
+    if not info:
+        return ""
+    counts: dict[str, int] = {}
+    types: dict[str, str] = {}
+    firsts, lasts = [], []
+    for backend in backends:
+        for ch in backend.channels:
+            counts[ch.topic] = counts.get(ch.topic, 0) + ch.count
+            types.setdefault(ch.topic, ch.msgtype)
+            if ch.count and ch.first_ns is not None and ch.last_ns is not None:
+                firsts.append(ch.first_ns)
+                lasts.append(ch.last_ns)
+    problems = []
+    total = _int(info.get("message_count"))
+    if total is not None and total != sum(counts.values()):
+        problems.append(f"message_count {total}, the storage holds {sum(counts.values())}")
+    listed = info.get("topics_with_message_count")
+    if isinstance(listed, list):
+        said: dict[str, tuple[str, int | None]] = {}
+        for entry in listed:
+            meta = entry.get("topic_metadata") if isinstance(entry, dict) else None
+            if isinstance(meta, dict) and isinstance(meta.get("name"), str):
+                said[meta["name"]] = (str(meta.get("type", "")), _int(entry.get("message_count")))
+        lacking = sorted(t for t in counts if counts[t] and t not in said)
+        extra = sorted(t for t, (_ty, n) in said.items() if n and t not in counts)
+        if lacking:
+            problems.append(f"it lists no topic {', '.join(lacking[:3])}")
+        if extra:
+            problems.append(f"it lists topic {', '.join(extra[:3])}, which the storage lacks")
+        for topic, (msgtype, n) in sorted(said.items()):
+            if topic not in counts:
+                continue
+            if msgtype and msgtype != types[topic]:
+                problems.append(f"topic {topic} has type {msgtype}, the storage "
+                                f"{types[topic]}")
+            elif n is not None and n != counts[topic]:
+                problems.append(f"topic {topic} has {n} messages, the storage {counts[topic]}")
+    start = info.get("starting_time")
+    start_ns = _int(start.get("nanoseconds_since_epoch")) if isinstance(start, dict) else None
+    span = info.get("duration")
+    span_ns = _int(span.get("nanoseconds")) if isinstance(span, dict) else None
+    if firsts and start_ns is not None and span_ns is not None and (
+        start_ns, start_ns + span_ns) != (min(firsts), max(lasts)):
+        problems.append(f"its time range is {start_ns}..{start_ns + span_ns} ns, the storage's "
+                        f"{min(firsts)}..{max(lasts)} ns")
+    if not problems:
+        return ""
+    shown = "; ".join(problems[:3]) + (f" (and {len(problems) - 3} more)" if len(problems) > 3
+                                       else "")
+    return f"metadata.yaml disagrees with the storage: {shown}"
 
 
 class Recording:
@@ -201,6 +282,16 @@ class Recording:
         return tuple(ch for backend in self._backends for ch in backend.channels)
 
     @property
+    def attachments(self) -> tuple[Attachment, ...]:
+        """The attachments of every file (MCAP attachment records), in file order."""
+        return tuple(a for backend in self._backends for a in backend.attachments())
+
+    @property
+    def metadata(self) -> tuple[MetadataRecord, ...]:
+        """The metadata records of every file (MCAP), in file order."""
+        return tuple(m for backend in self._backends for m in backend.metadata())
+
+    @property
     def salvage_reports(self) -> tuple[SalvageReport, ...]:
         """What ``salvage=True`` skipped, per file (complete once messages were read)."""
         reports = [b.salvage for b in self._backends if b.salvage is not None]
@@ -250,8 +341,14 @@ class Recording:
         topics: Iterable[str] | None = None,
         start: int | None = None,
         end: int | None = None,
+        *,
+        undecodable: str = "refuse",
     ) -> Iterator[Message]:
-        """Decoded messages in log-time order (``start`` inclusive, ``end`` exclusive, ns)."""
+        """Decoded messages in log-time order (``start`` inclusive, ``end`` exclusive, ns).
+
+        A message encoding no decoder reads raises (``undecodable="refuse"``) or, with
+        ``undecodable="raw"``, its messages come with :class:`Undecoded` data (the bytes).
+        """
         wanted = self._selection(topics)
         streams = []
         for backend, factory in zip(self._backends, self._decoders, strict=True):
@@ -263,6 +360,10 @@ class Recording:
             for c in channels:
                 try:
                     decoders[c.id] = factory.for_channel(c)
+                except UnknownEncodingError:
+                    if undecodable != "raw":
+                        raise
+                    decoders[c.id] = _undecoded(c)
                 except RecordingError as err:
                     if report is None:
                         raise
@@ -317,7 +418,7 @@ def _decoded(
         cid: None if d is None else (d.topic, d.msgtype, d.decode, d.stamp)
         for cid, d in decoders.items()
     }
-    for channel, log_ns, payload in raws:
+    for channel, log_ns, payload, pub_ns, seq in raws:
         entry = by_channel[channel.id]
         if entry is None:
             if report is not None:
@@ -342,7 +443,17 @@ def _decoded(
                 raise failure from err
             _skipped(report, payload, failure)
             continue
-        yield make_message(topic, msgtype, log_ns, log_ns if stamp is None else stamp, data)
+        yield make_message(topic, msgtype, log_ns, log_ns if stamp is None else stamp, data,
+                           pub_ns, seq)
+
+
+def _undecoded(channel: Channel) -> ChannelDecoder:
+    encoding = channel.encoding
+
+    def keep(buf: bytes | memoryview) -> Undecoded:
+        return Undecoded(encoding=encoding, data=bytes(buf))
+
+    return ChannelDecoder(channel.topic, channel.msgtype, keep, None, False)
 
 
 def _skipped(report: SalvageReport, payload: bytes | memoryview, err: RecordingError) -> None:

@@ -10,12 +10,18 @@ record`` leaves it) raises unless opened with ``salvage=True``, which scans ever
 the start (the index, where it can be read, only says where the next chunk starts after a
 damaged record), keeps every message whose record is intact, also from a chunk cut short or
 damaged part-way, and reports what it skipped.
+
+An index that is whole but disagrees with the chunks (the bag header's counts, a chunk info's
+counts against its index data records, a connection record of the index against the one in the
+chunk that first uses it) is not trusted: the bag is read front to back by its chunks, with one
+warning naming the file and the disagreement (damage found then still raises).
 """
 
 from __future__ import annotations
 
 import contextlib
 import mmap
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from replay.errors import RecordingError
+from replay.errors import RecordingError, RecordingWarning
 from replay.progress import bytes_bar
 from replay.sources.base import BackendBase, Channel, RawItem, SalvageReport
 from replay.sources.compression import KINDS, Prefix, decompress, decompress_prefix
@@ -49,6 +55,10 @@ __all__ = ["ROS1_MAGIC", "Ros1Backend", "normalize_ros1_type"]
 _HINT = " (use --salvage to read every intact message)"
 _NO_INDEX = "the bag index is missing or damaged (the file was cut or never indexed)"
 I64 = npt.NDArray[np.int64]
+
+
+class _DisagreeError(DamageError):
+    """The index is whole but disagrees with the chunks (internal: the reader scans)."""
 
 
 @dataclass(slots=True)
@@ -117,6 +127,15 @@ class Ros1Backend(BackendBase):
             else:
                 try:
                     entries = self._read_index()
+                    self._check_connections(entries)
+                except _DisagreeError as err:
+                    warnings.warn(RecordingWarning(
+                        f"{self.path}: {err.reason} (byte {err.offset}); read front to back "
+                        "by its chunks instead"), stacklevel=2)
+                    self._conns.clear()
+                    self._chunks.clear()
+                    self._cached = (-1, b"")
+                    entries = self._scan()
                 except DamageError as err:
                     raise RecordingError(self.path, err.reason + _HINT, offset=err.offset) from None
         except BaseException:
@@ -152,7 +171,7 @@ class Ros1Backend(BackendBase):
                 raise DamageError(pos, f"{_NO_INDEX}: a record of op {rec.op} in the index")
             pos = rec.end
         if len(self._conns) != conn_count or len(infos) != chunk_count:
-            raise DamageError(index_pos, f"{_NO_INDEX}: the index holds {len(self._conns)} "
+            raise _DisagreeError(index_pos, f"{_NO_INDEX}: the index holds {len(self._conns)} "
                                     f"connections and {len(infos)} chunks, the bag header "
                                     f"gives {conn_count} and {chunk_count}")
         counts = {info.u64("chunk_pos"): _chunk_counts(buf, info) for info in infos}
@@ -163,10 +182,39 @@ class Ros1Backend(BackendBase):
             found = list(self._chunk_index(chunk_no, chunk_pos, index_pos))
             listed = {int(conn[0]): int(times.size) for times, _c, _o, conn in found}
             if listed != counts[chunk_pos]:
-                raise DamageError(chunk_pos, f"{_NO_INDEX}: the chunk's index data records "
+                raise _DisagreeError(chunk_pos, f"{_NO_INDEX}: the chunk's index data records "
                                              "disagree with its chunk info")
             entries.extend(found)
         return entries
+
+    def _check_connections(self, entries: list[tuple[I64, I64, I64, I64]]) -> None:
+        """Compare each connection record of the index with the one in the chunk of the
+        connection's first message (where ``rosbag record`` writes it): the chunks that hold a
+        first message are decompressed and their records walked, the rest is not touched."""
+        first: dict[int, int] = {}
+        for _times, chunks, _offsets, conns in entries:
+            if chunks.size:
+                cid, chunk_no = int(conns[0]), int(chunks.min())
+                first[cid] = min(first.get(cid, chunk_no), chunk_no)
+        for chunk_no in sorted(set(first.values())):
+            chunk = self._chunks[chunk_no]
+            content = self._content(chunk_no)
+            pos, end = 0, len(content)
+            while pos < end:
+                try:
+                    rec = read_record(content, pos, end)
+                except DamageError as err:
+                    raise _DisagreeError(chunk.start, f"chunk at byte {chunk.start}: {err.reason} "
+                                                 f"(chunk data byte {err.offset})") from None
+                if rec.op == OP_CONNECTION:
+                    conn = _connection(content, rec)
+                    known = self._conns.get(conn.id)
+                    if known is None or (known.topic, known.msgtype) != (conn.topic,
+                                                                          conn.msgtype):
+                        said = "none" if known is None else f"{known.topic} ({known.msgtype})"
+                        raise _DisagreeError(chunk.start, f"the index's connection {conn.id} is "
+                                        f"{said}, the chunk's {conn.topic} ({conn.msgtype})")
+                pos = max(rec.end, pos + 1)
 
     def _chunk_index(
         self, chunk_no: int, chunk_pos: int, limit: int
@@ -245,7 +293,8 @@ class Ros1Backend(BackendBase):
         columns = (self._times[keep].tolist(), self._chunk_nos[keep].tolist(),
                    self._offsets[keep].tolist(), self._conn_ids[keep].tolist())
         for time_ns, chunk_no, offset, cid in zip(*columns, strict=True):
-            yield (channels[cid], time_ns, self._message_at(chunk_no, offset, cid, time_ns))
+            yield (channels[cid], time_ns, self._message_at(chunk_no, offset, cid, time_ns),
+                   time_ns, 0)
 
     def _content(self, chunk_no: int) -> bytes | memoryview:
         """The decompressed records of a chunk (the last one read is kept)."""
@@ -306,7 +355,8 @@ class Ros1Backend(BackendBase):
         known_chunks = frozenset(hints)
         found: list[tuple[int, int, int, int]] = []
         pos = len(ROS1_MAGIC)
-        with bytes_bar(f"salvaging {Path(self.path).name}", size) as update:
+        verb = "scanning" if self._salvage is None else "salvaging"
+        with bytes_bar(f"{verb} {Path(self.path).name}", size) as update:
             while pos < size:
                 start = pos
                 pos = self._scan_record(pos, hints, known_chunks, found)
@@ -426,7 +476,7 @@ class Ros1Backend(BackendBase):
 
     def _skip(self, nbytes: int, reason: str, *, records: int = 1) -> None:
         report = self._salvage
-        if report is None:  # pragma: no cover - only called in salvage mode
+        if report is None:  # a scan of a bag whose index disagrees: damage still raises
             raise RecordingError(self.path, reason)
         report.skipped_bytes += max(nbytes, 0)
         report.skipped_records += records

@@ -19,7 +19,14 @@ from typing import Any
 
 from replay.errors import RecordingError, brief
 from replay.sources import compression
-from replay.sources.base import BackendBase, Channel, RawItem, SalvageReport
+from replay.sources.base import (
+    Attachment,
+    BackendBase,
+    Channel,
+    MetadataRecord,
+    RawItem,
+    SalvageReport,
+)
 from replay.sources.files import list_dir, read_head, read_text
 
 __all__ = ["Ros2SqliteBackend", "read_bag_metadata", "storage_files"]
@@ -255,9 +262,9 @@ class Ros2SqliteBackend(BackendBase):
                                             f"message row {row_id}")
                     if payload is None:
                         continue
-                    yield (channel, stamp, payload)
+                    yield (channel, stamp, payload, stamp, 0)
                 else:
-                    yield (channel, stamp, data)
+                    yield (channel, stamp, data, stamp, 0)
         except (sqlite3.Error, UnicodeDecodeError) as err:  # sqlite3 decodes its messages too
             if self._salvage is None:
                 raise RecordingError(
@@ -311,13 +318,19 @@ class MessageDecompressing:
         end_ns: int | None,
     ) -> Iterator[RawItem]:
         report = self._inner.salvage
-        for n, (channel, log_ns, payload) in enumerate(
+        for n, (channel, log_ns, payload, pub_ns, seq) in enumerate(
             self._inner.raw_messages(channel_ids, start_ns, end_ns)
         ):
             out = _decompressed(self.path, report, channel, payload,
                                 f"message {n} (log time {log_ns})")
             if out is not None:
-                yield channel, log_ns, out
+                yield channel, log_ns, out, pub_ns, seq
+
+    def attachments(self) -> tuple[Attachment, ...]:
+        return tuple(self._inner.attachments())
+
+    def metadata(self) -> tuple[MetadataRecord, ...]:
+        return tuple(self._inner.metadata())
 
     def close(self) -> None:
         self._inner.close()

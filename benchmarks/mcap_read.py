@@ -1,0 +1,139 @@
+"""Reading the shared and shipped MCAPs, this tree against another checkout (issue 27: checking
+the summary against what the spec requires must not slow the indexed path).
+
+Each measurement is a fresh interpreter started in a scratch folder with ``PYTHONPATH`` set to
+the tree under test (so ``import replay`` is that tree's), timing in-process: ``open`` (open and
+close: summary, index, counts), ``raw`` (every raw message), ``decoded`` (every message
+decoded), and ``view`` (the whole ``fusion-replay view --rrd`` process) where asked; best of
+``--repeats``. A generated 20,000-scan MCAP (ROS2 bag, MCAP storage, written by rosbags) gives
+the read loop something to chew on.
+
+    .venv/bin/python benchmarks/mcap_read.py --baseline /tmp/base   # a checkout's root
+    # e.g. git archive ab71a92 replay | tar -x -C /tmp/base
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import table
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("FUSION_REPLAY_SHARED_RECORDINGS")
+              or ROOT.parent / "shared" / "recordings")
+
+CODE = """
+import json, sys, time
+t0 = time.perf_counter()
+import replay
+from replay import open_recording
+path = sys.argv[1]
+t1 = time.perf_counter()
+with open_recording(path) as rec:
+    rec.topics
+t2 = time.perf_counter()
+n = 0
+with open_recording(path) as rec:
+    for _ in rec.raw_messages():
+        n += 1
+t3 = time.perf_counter()
+d = 0
+with open_recording(path) as rec:
+    try:
+        for _ in rec.messages():
+            d += 1
+    except replay.errors.FusionReplayError:
+        d = -1
+t4 = time.perf_counter()
+print(json.dumps({"tree": replay.__file__, "open": t2 - t1, "raw": t3 - t2,
+                  "decoded": t4 - t3, "messages": n}))
+"""
+
+
+def inputs(workdir: Path, scans: int) -> list[Path]:
+    paths = [SHARED / "mcap" / "keelson_test_protobuf.mcap",
+             SHARED / "ros2" / "rosbag2_cdr_test_mcap",
+             ROOT / "recordings" / "indoor_test.mcap",
+             ROOT / "recordings" / "indoor_train.mcap"]
+    found = [p for p in paths if p.exists()]
+    if scans:
+        from decode import write_scans
+
+        bag = workdir / "scans"
+        if not bag.exists():
+            write_scans(bag, scans)
+        found.append(bag)
+    return found
+
+
+def measure(tree: Path, path: Path, scratch: Path) -> dict[str, float]:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    proc = subprocess.run([sys.executable, "-c", CODE, str(path)], capture_output=True,
+                          text=True, check=True, cwd=scratch, env=env)
+    doc: dict[str, float] = json.loads(proc.stdout.splitlines()[-1])
+    if not str(doc["tree"]).startswith(str(tree)):
+        raise SystemExit(f"{tree}: imported {doc['tree']} instead")
+    return doc
+
+
+def view_time(tree: Path, path: Path, scratch: Path) -> float:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    out = scratch / "view.rrd"
+    out.unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "replay", "view", str(path), "--rrd", str(out)],
+                   capture_output=True, check=True, cwd=scratch, env=env)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--baseline", type=Path, required=True,
+                        help="Root of the checkout to compare with (holds replay/).")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--scans", type=int, default=20_000)
+    parser.add_argument("--view", action="store_true",
+                        help="Also time 'view --rrd' of the shipped indoor_test.mcap.")
+    args = parser.parse_args()
+    trees = {"this tree": ROOT, "baseline": args.baseline.resolve()}
+    with tempfile.TemporaryDirectory() as tmp:
+        scratch = Path(tmp)
+        rows = []
+        for path in inputs(scratch, args.scans):
+            best: dict[str, dict[str, float]] = {}
+            for _ in range(args.repeats):
+                for name, tree in trees.items():  # interleaved: drift hits both alike
+                    got = measure(tree, path, scratch)
+                    mine = best.setdefault(name, dict(got))
+                    for key in ("open", "raw", "decoded"):
+                        mine[key] = min(mine[key], got[key])
+            ours, base = best["this tree"], best["baseline"]
+            if ours["messages"] != base["messages"]:
+                raise SystemExit(f"{path}: {ours['messages']} messages here, "
+                                 f"{base['messages']} in the baseline")
+            rows.append((path.name, str(int(ours["messages"])),
+                         *(f"{ours[k] * 1e3:.1f} / {base[k] * 1e3:.1f} ({ours[k] / base[k]:.2f})"
+                           for k in ("open", "raw", "decoded"))))
+        print(table(rows, ("recording", "messages", "open ms (ratio)", "raw ms (ratio)",
+                           "decoded ms (ratio)")))
+        print("each cell: this tree / baseline (this / baseline), best of "
+              f"{args.repeats}")
+        if args.view:
+            path = ROOT / "recordings" / "indoor_test.mcap"
+            times = {name: min(view_time(tree, path, scratch) for _ in range(args.repeats))
+                     for name, tree in trees.items()}
+            print(f"view --rrd {path.name}: {times['this tree']:.2f} s here, "
+                  f"{times['baseline']:.2f} s baseline "
+                  f"({times['this tree'] / times['baseline']:.2f})")
+
+
+if __name__ == "__main__":
+    main()
