@@ -171,9 +171,9 @@ class Ros1Backend(BackendBase):
                 raise DamageError(pos, f"{_NO_INDEX}: a record of op {rec.op} in the index")
             pos = rec.end
         if len(self._conns) != conn_count or len(infos) != chunk_count:
-            raise _DisagreeError(index_pos, f"{_NO_INDEX}: the index holds {len(self._conns)} "
-                                    f"connections and {len(infos)} chunks, the bag header "
-                                    f"gives {conn_count} and {chunk_count}")
+            raise _DisagreeError(index_pos, f"the index holds {len(self._conns)} connections and "
+                                            f"{len(infos)} chunks, the bag header gives "
+                                            f"{conn_count} and {chunk_count}")
         counts = {info.u64("chunk_pos"): _chunk_counts(buf, info) for info in infos}
         entries: list[tuple[I64, I64, I64, I64]] = []
         for chunk_no, chunk_pos in enumerate(sorted(counts)):
@@ -182,8 +182,8 @@ class Ros1Backend(BackendBase):
             found = list(self._chunk_index(chunk_no, chunk_pos, index_pos))
             listed = {int(conn[0]): int(times.size) for times, _c, _o, conn in found}
             if listed != counts[chunk_pos]:
-                raise _DisagreeError(chunk_pos, f"{_NO_INDEX}: the chunk's index data records "
-                                             "disagree with its chunk info")
+                raise _DisagreeError(chunk_pos, "the chunk's index data records disagree with "
+                                                "its chunk info")
             entries.extend(found)
         return entries
 
@@ -204,8 +204,8 @@ class Ros1Backend(BackendBase):
                 try:
                     rec = read_record(content, pos, end)
                 except DamageError as err:
-                    raise _DisagreeError(chunk.start, f"chunk at byte {chunk.start}: {err.reason} "
-                                                 f"(chunk data byte {err.offset})") from None
+                    raise DamageError(chunk.start, f"chunk at byte {chunk.start}: {err.reason} "
+                                                   f"(chunk data byte {err.offset})") from None
                 if rec.op == OP_CONNECTION:
                     conn = _connection(content, rec)
                     known = self._conns.get(conn.id)
@@ -213,7 +213,8 @@ class Ros1Backend(BackendBase):
                                                                           conn.msgtype):
                         said = "none" if known is None else f"{known.topic} ({known.msgtype})"
                         raise _DisagreeError(chunk.start, f"the index's connection {conn.id} is "
-                                        f"{said}, the chunk's {conn.topic} ({conn.msgtype})")
+                                                          f"{said}, the chunk's {conn.topic} "
+                                                          f"({conn.msgtype})")
                 pos = max(rec.end, pos + 1)
 
     def _chunk_index(

@@ -207,3 +207,80 @@ def test_unknown_encodings_refuse_decoding_in_one_line(shared_dir: Path) -> None
     code, out, _ = _cli("info", str(path))
     assert code == 0
     assert "example" in out and "[a]" in out
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("name", [
+    "OneMessage/OneMessage.mcap",
+    "TenMessages/TenMessages-ch-chx-mx-pad-rch-st-sum.mcap",  # read front to back
+    "OneSchemalessMessage/OneSchemalessMessage-ch-chx-mx-pad-rch-st-sum.mcap",
+    "OneAttachment/OneAttachment-ax-pad-st-sum.mcap",
+    "OneMetadata/OneMetadata-mdx-pad-st-sum.mcap",
+])
+@pytest.mark.parametrize("command", ["convert", "filter"])
+def test_convert_and_filter_keep_every_record(shared_dir: Path, tmp_path: Path, name: str,
+                                             command: str) -> None:
+    """The MCAP written by ``convert mcap`` / ``filter`` holds the same messages (publish time
+    and sequence too), channel metadata, attachments and metadata records."""
+    path = shared_dir / "mcap-conformance" / name
+    out = tmp_path / "out.mcap"
+    args = ["convert", "mcap", str(path)] if command == "convert" else ["filter", str(path)]
+    code, _out, err = _cli(*args, "--out", str(out))
+    assert code == 0, err
+    want = expected(path)
+    got, said = _read(out)
+    assert not said  # the copy's summary is whole
+    for field in ("channels", "messages", "attachments", "metadata"):
+        assert getattr(got, field) == getattr(want, field), field
+    if want.attachments or want.metadata:
+        assert f"kept {len(want.attachments)} attachments and {len(want.metadata)}" in err
+
+
+@pytest.mark.shared
+def test_view_logs_an_unknown_encoding_as_text(shared_dir: Path, tmp_path: Path) -> None:
+    path = shared_dir / "mcap-conformance" / "OneMessage" / "OneMessage.mcap"
+    code, _out, err = _cli("view", str(path), "--rrd", str(tmp_path / "v.rrd"))
+    assert code == 0, err
+    assert "logged 1 messages of 1 topics" in err
+    assert (tmp_path / "v.rrd").stat().st_size > 0
+
+
+def test_decoded_messages_carry_publish_time_and_sequence(tmp_path: Path) -> None:
+    """A decodable (JSON) MCAP written with publish times, sequences, channel metadata, an
+    attachment and a metadata record: the API and ``echo --json`` / ``info --json`` give them."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "json.mcap"
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start(profile="", library="test")
+        sid = writer.register_schema(name="Point", encoding="jsonschema", data=b"{}")
+        cid = writer.register_channel(topic="/p", message_encoding="json", schema_id=sid,
+                                      metadata={"qos": "reliable"})
+        for i in range(3):
+            writer.add_message(channel_id=cid, log_time=100 + i, publish_time=50 + i,
+                               sequence=7 + i, data=json.dumps({"x": i}).encode())
+        writer.add_attachment(create_time=1, log_time=2, name="calib.yaml",
+                              media_type="text/yaml", data=b"k: v\n")
+        writer.add_metadata(name="run", data={"robot": "r1", "site": "lab"})
+        writer.finish()  # type: ignore[no-untyped-call]
+    with open_recording(path) as rec:
+        msgs = list(rec.messages())
+        assert [(m.log_time_ns, m.publish_time_ns, m.sequence, m.data.x) for m in msgs] == [
+            (100, 50, 7, 0), (101, 51, 8, 1), (102, 52, 9, 2)]
+        (channel,) = rec.channels
+        assert dict(channel.metadata) == {"qos": "reliable"}
+        (attachment,) = rec.attachments
+        assert (attachment.name, attachment.media_type, attachment.log_time_ns,
+                attachment.create_time_ns, attachment.data) == (
+            "calib.yaml", "text/yaml", 2, 1, b"k: v\n")
+        (meta,) = rec.metadata
+        assert (meta.name, dict(meta.metadata)) == ("run", {"robot": "r1", "site": "lab"})
+    code, out, _ = _cli("echo", "--json", str(path))
+    docs = [json.loads(line) for line in out.splitlines()]
+    assert code == 0
+    assert [(d["publish_time_ns"], d["sequence"], d["data"]["x"]) for d in docs] == [
+        (50, 7, 0), (51, 8, 1), (52, 9, 2)]
+    code, out, _ = _cli("info", str(path))
+    assert code == 0
+    assert "calib.yaml  5 B  text/yaml" in out and "run  2 entries (robot, site)" in out
