@@ -115,6 +115,10 @@ def _raw_line(item: RawMessage, *, as_json: bool, full: bool) -> str:
             f"{item.sequence}\n{len(data)} bytes: {shown.hex(' ')}{more}\n")
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'s' * (n != 1)}"
+
+
 def _secs(ns: int) -> str:
     s, frac = divmod(ns, 1_000_000_000)
     return f"{s}.{frac:09d}"
@@ -125,7 +129,8 @@ def _say(report: CopyReport, verb: str) -> None:
     line = (f"{verb} {report.messages} messages of {topics} topic{'s' * (topics != 1)} into "
             f"{report.out} ({report.format})")
     if report.attachments or report.metadata:
-        line += f"; kept {report.attachments} attachments and {report.metadata} metadata records"
+        line += (f"; kept {_count(report.attachments, 'attachment')} and "
+                 f"{_count(report.metadata, 'metadata record')}")
     if report.converted:
         line += f"; re-serialised: {', '.join(sorted(report.converted))}"
     click.echo(line, err=True)

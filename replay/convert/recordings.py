@@ -385,7 +385,8 @@ def copy_recording(
         elif attachments or metadata:
             warnings.warn(RecordingWarning(
                 f"{out}: a {fmt} recording cannot hold attachments or metadata records: "
-                f"{len(attachments)} attachments and {len(metadata)} metadata records left out"),
+                f"{len(attachments)} attachment(s) and {len(metadata)} metadata record(s) left "
+                "out"),
                 stacklevel=2)
         writer.close()
     except (Writer1Error, Writer2Error, OSError) as err:

@@ -233,7 +233,8 @@ def test_convert_and_filter_keep_every_record(shared_dir: Path, tmp_path: Path, 
     for field in ("channels", "messages", "attachments", "metadata"):
         assert getattr(got, field) == getattr(want, field), field
     if want.attachments or want.metadata:
-        assert f"kept {len(want.attachments)} attachments and {len(want.metadata)}" in err
+        n, m = len(want.attachments), len(want.metadata)
+        assert f"kept {n} attachment{'s' * (n != 1)} and {m} metadata record" in err
 
 
 @pytest.mark.shared
@@ -284,3 +285,12 @@ def test_decoded_messages_carry_publish_time_and_sequence(tmp_path: Path) -> Non
     code, out, _ = _cli("info", str(path))
     assert code == 0
     assert "calib.yaml  5 B  text/yaml" in out and "run  2 entries (robot, site)" in out
+
+
+@pytest.mark.shared
+def test_a_bag_output_says_what_it_leaves_out(shared_dir: Path, tmp_path: Path) -> None:
+    path = shared_dir / "mcap-conformance" / "OneAttachment" / "OneAttachment.mcap"
+    code, _out, err = _cli("convert", "bag", str(path), "--out", str(tmp_path / "o.bag"))
+    assert code == 0
+    (line,) = [line for line in err.splitlines() if "warning" in line]
+    assert "cannot hold attachments" in line and "1 attachment(s)" in line
