@@ -2,7 +2,8 @@
 the summary against what the spec requires must not slow the indexed path).
 
 Each measurement is a fresh interpreter started in a scratch folder with ``PYTHONPATH`` set to
-the tree under test (so ``import replay`` is that tree's), timing in-process: ``open`` (open and
+the tree under test (so ``import replay`` is that tree's), timing in-process (wall clock, or
+CPU time with ``--clock cpu``): ``open`` (open and
 close: summary, index, counts), ``raw`` (every raw message), ``decoded`` (every message
 decoded), and ``view`` (the whole ``fusion-replay view --rrd`` process) where asked; best of
 ``--repeats``. A generated 20,000-scan MCAP (ROS2 bag, MCAP storage, written by rosbags) gives
@@ -32,19 +33,19 @@ SHARED = Path(os.environ.get("FUSION_REPLAY_SHARED_RECORDINGS")
 
 CODE = """
 import json, sys, time
-t0 = time.perf_counter()
+clock = time.process_time if sys.argv[2] == "cpu" else time.perf_counter
 import replay
 from replay import open_recording
 path = sys.argv[1]
-t1 = time.perf_counter()
+t1 = clock()
 with open_recording(path) as rec:
     rec.topics
-t2 = time.perf_counter()
+t2 = clock()
 n = 0
 with open_recording(path) as rec:
     for _ in rec.raw_messages():
         n += 1
-t3 = time.perf_counter()
+t3 = clock()
 d = 0
 with open_recording(path) as rec:
     try:
@@ -52,7 +53,7 @@ with open_recording(path) as rec:
             d += 1
     except replay.errors.FusionReplayError:
         d = -1
-t4 = time.perf_counter()
+t4 = clock()
 print(json.dumps({"tree": replay.__file__, "open": t2 - t1, "raw": t3 - t2,
                   "decoded": t4 - t3, "messages": n}))
 """
@@ -74,9 +75,9 @@ def inputs(workdir: Path, scans: int) -> list[Path]:
     return found
 
 
-def measure(tree: Path, path: Path, scratch: Path) -> dict[str, float]:
+def measure(tree: Path, path: Path, scratch: Path, clock: str) -> dict[str, float]:
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    proc = subprocess.run([sys.executable, "-c", CODE, str(path)], capture_output=True,
+    proc = subprocess.run([sys.executable, "-c", CODE, str(path), clock], capture_output=True,
                           text=True, check=True, cwd=scratch, env=env)
     doc: dict[str, float] = json.loads(proc.stdout.splitlines()[-1])
     if not str(doc["tree"]).startswith(str(tree)):
@@ -100,6 +101,9 @@ def main() -> None:
                         help="Root of the checkout to compare with (holds replay/).")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--scans", type=int, default=20_000)
+    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                        help="Time the in-process phases by wall clock or by this process's "
+                        "CPU time (steadier on a shared, loaded machine).")
     parser.add_argument("--view", action="store_true",
                         help="Also time 'view --rrd' of the shipped indoor_test.mcap.")
     args = parser.parse_args()
@@ -111,7 +115,7 @@ def main() -> None:
             best: dict[str, dict[str, float]] = {}
             for _ in range(args.repeats):
                 for name, tree in trees.items():  # interleaved: drift hits both alike
-                    got = measure(tree, path, scratch)
+                    got = measure(tree, path, scratch, args.clock)
                     mine = best.setdefault(name, dict(got))
                     for key in ("open", "raw", "decoded"):
                         mine[key] = min(mine[key], got[key])
@@ -124,7 +128,7 @@ def main() -> None:
                            for k in ("open", "raw", "decoded"))))
         print(table(rows, ("recording", "messages", "open ms (ratio)", "raw ms (ratio)",
                            "decoded ms (ratio)")))
-        print("each cell: this tree / baseline (this / baseline), best of "
+        print(f"each cell ({args.clock} time): this tree / baseline (this / baseline), best of "
               f"{args.repeats}")
         if args.view:
             path = ROOT / "recordings" / "indoor_test.mcap"
