@@ -25,6 +25,7 @@ import pytest
 from replay.cli import main
 from replay.errors import RecordingWarning
 from replay.sources import open_recording
+from replay.sources.mcap_backend import McapBackend
 
 SUITE_FILES = 416
 
@@ -123,6 +124,18 @@ def _read(path: Path) -> tuple[Expected, list[str]]:
             metadata = [(m.name, dict(m.metadata)) for m in rec.metadata]
     if counted != len(messages):
         pytest.fail(f"{path.name}: counts {counted} messages, reads {len(messages)}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        backend = McapBackend(path)
+    try:  # the backend itself, as the recording uses it
+        direct = [(c.topic, log_ns, pub_ns, seq, bytes(data))
+                  for c, log_ns, data, pub_ns, seq in backend.raw_messages(None, None, None)]
+        if direct != [(m[0], *m[6:]) for m in messages] or (
+                len(backend.attachments()), len(backend.metadata())) != (
+                len(attachments), len(metadata)):
+            pytest.fail(f"{path.name}: the backend reads otherwise than the recording")
+    finally:
+        backend.close()
     said = [str(w.message) for w in caught if issubclass(w.category, RecordingWarning)]
     return Expected(channels=channels, messages=messages, attachments=attachments,
                     metadata=metadata, falls_back=bool(said)), said
