@@ -1,5 +1,6 @@
-"""Reading the shared and shipped MCAPs, this tree against another checkout (issue 27: checking
-the summary against what the spec requires must not slow the indexed path).
+"""Reading the shared and shipped MCAPs (and, with ``--ros1``, the shared ROS1 bags), this tree
+against another checkout (issue 27: checking the summary against what the spec requires, and a
+bag's index against its chunks, must not slow the indexed path).
 
 Each measurement is a fresh interpreter started in a scratch folder with ``PYTHONPATH`` set to
 the tree under test (so ``import replay`` is that tree's), timing in-process (wall clock, or
@@ -59,11 +60,13 @@ print(json.dumps({"tree": replay.__file__, "open": t2 - t1, "raw": t3 - t2,
 """
 
 
-def inputs(workdir: Path, scans: int) -> list[Path]:
+def inputs(workdir: Path, scans: int, *, ros1: bool) -> list[Path]:
     paths = [SHARED / "mcap" / "keelson_test_protobuf.mcap",
              SHARED / "ros2" / "rosbag2_cdr_test_mcap",
              ROOT / "recordings" / "indoor_test.mcap",
              ROOT / "recordings" / "indoor_train.mcap"]
+    if ros1:
+        paths.extend(sorted((SHARED / "ros1").glob("*.bag")))
     found = [p for p in paths if p.exists()]
     if scans:
         from decode import write_scans
@@ -104,6 +107,7 @@ def main() -> None:
     parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                         help="Time the in-process phases by wall clock or by this process's "
                         "CPU time (steadier on a shared, loaded machine).")
+    parser.add_argument("--ros1", action="store_true", help="Also the shared ROS1 bags.")
     parser.add_argument("--view", action="store_true",
                         help="Also time 'view --rrd' of the shipped indoor_test.mcap.")
     args = parser.parse_args()
@@ -111,7 +115,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         scratch = Path(tmp)
         rows = []
-        for path in inputs(scratch, args.scans):
+        for path in inputs(scratch, args.scans, ros1=args.ros1):
             best: dict[str, dict[str, float]] = {}
             for _ in range(args.repeats):
                 for name, tree in trees.items():  # interleaved: drift hits both alike

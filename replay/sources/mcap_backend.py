@@ -7,7 +7,12 @@ payloads are memoryviews into the map or into the decompressed chunk, so nothing
 a decoder wants to.
 
 Files with a summary and chunk index are read through the index (a time range reads only the
-chunks it overlaps). Files without a summary are scanned sequentially. A file cut before its
+chunks it overlaps), once the summary is checked against what the spec requires of it: the
+channel and schema records of every indexed channel, and statistics that agree with the message
+indexes. A summary that falls short is not trusted: the file is read front to back, with one
+:class:`~replay.errors.RecordingWarning` naming the file and what was missing (the official
+conformance suite's invalid variants; ``docs/mcap_conformance.md``). Files without a summary
+are scanned sequentially. A file cut before its
 summary, or damaged anywhere, raises :class:`~replay.errors.RecordingError` (file and byte
 offset) unless opened with ``salvage=True``: salvage scans the data section from the start (the
 summary, where it can be read, only says where the next chunk starts after damage), keeps every
