@@ -196,11 +196,15 @@ class Ros1Backend(BackendBase):
             if chunks.size:
                 cid, chunk_no = int(conns[0]), int(chunks.min())
                 first[cid] = min(first.get(cid, chunk_no), chunk_no)
-        for chunk_no in sorted(set(first.values())):
+        for chunk_no in sorted(set(first.values()), reverse=True):  # chunk 0 stays cached
             chunk = self._chunks[chunk_no]
             content = self._content(chunk_no)
+            # A connection's record precedes its first message: the walk stops once every
+            # connection first used here has shown its record (at the end of the chunk where
+            # one has none here: a writer may put it in an earlier chunk).
+            waiting = {cid for cid, no in first.items() if no == chunk_no}
             pos, end = 0, len(content)
-            while pos < end:
+            while pos < end and waiting:
                 try:
                     rec = read_record(content, pos, end)
                 except DamageError as err:
@@ -208,6 +212,7 @@ class Ros1Backend(BackendBase):
                                                    f"(chunk data byte {err.offset})") from None
                 if rec.op == OP_CONNECTION:
                     conn = _connection(content, rec)
+                    waiting.discard(conn.id)
                     known = self._conns.get(conn.id)
                     if known is None or (known.topic, known.msgtype) != (conn.topic,
                                                                           conn.msgtype):
