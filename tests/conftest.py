@@ -10,12 +10,7 @@ from pathlib import Path
 import pytest
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-SHARED_RECORDINGS = Path(
-    os.environ.get("FUSION_REPLAY_SHARED_RECORDINGS")
-    or PROJECT_ROOT.parent / "shared" / "recordings"
-)
-"""``../shared/recordings``, or where ``FUSION_REPLAY_SHARED_RECORDINGS`` says (a checkout that
-does not sit beside the shared folder)."""
+SHARED_RECORDINGS = PROJECT_ROOT.parent / "shared" / "recordings"
 SHIPPED_RECORDINGS = PROJECT_ROOT / "recordings"
 
 
