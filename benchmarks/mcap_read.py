@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -88,14 +89,20 @@ def measure(tree: Path, path: Path, scratch: Path, clock: str) -> dict[str, floa
     return doc
 
 
-def view_time(tree: Path, path: Path, scratch: Path) -> float:
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def view_time(tree: Path, path: Path, scratch: Path, clock: str) -> float:
+    """The whole ``view --rrd`` process: wall time, or its CPU time (all threads)."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     out = scratch / "view.rrd"
     out.unlink(missing_ok=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _children_cpu_s()
     subprocess.run([sys.executable, "-m", "replay", "view", str(path), "--rrd", str(out)],
                    capture_output=True, check=True, cwd=scratch, env=env)
-    return time.perf_counter() - t0
+    return _children_cpu_s() - c0 if clock == "cpu" else time.perf_counter() - t0
 
 
 def main() -> None:
@@ -136,9 +143,13 @@ def main() -> None:
               f"{args.repeats}")
         if args.view:
             path = ROOT / "recordings" / "indoor_test.mcap"
-            times = {name: min(view_time(tree, path, scratch) for _ in range(args.repeats))
-                     for name, tree in trees.items()}
-            print(f"view --rrd {path.name}: {times['this tree']:.2f} s here, "
+            runs: dict[str, list[float]] = {name: [] for name in trees}
+            for _ in range(args.repeats):
+                for name, tree in trees.items():
+                    runs[name].append(view_time(tree, path, scratch, args.clock))
+            times = {name: min(v) for name, v in runs.items()}
+            print(f"view --rrd {path.name} ({args.clock}, best of {args.repeats}): "
+                  f"{times['this tree']:.2f} s here, "
                   f"{times['baseline']:.2f} s baseline "
                   f"({times['this tree'] / times['baseline']:.2f})")
 

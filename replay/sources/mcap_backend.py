@@ -415,7 +415,7 @@ class McapBackend(BackendBase):
                 count=rec.count,
                 first_ns=rec.first_ns,
                 last_ns=rec.last_ns,
-                metadata=dict(rec.metadata),
+                metadata=rec.metadata,
             )
         return out
 

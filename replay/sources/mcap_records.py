@@ -9,8 +9,9 @@ neighbouring record and nothing is allocated beyond what the record holds.
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 __all__ = [
     "MAGIC",
@@ -121,7 +122,7 @@ class ChannelRec:
     schema_id: int
     topic: str
     message_encoding: str
-    metadata: dict[str, str] = field(default_factory=dict)
+    metadata: Mapping[str, str] = field(default_factory=lambda: EMPTY_MAP)
     count: int = 0
     first_ns: int | None = None
     last_ns: int | None = None
@@ -171,7 +172,7 @@ class AttachmentIdx:
 @dataclass(frozen=True, slots=True)
 class MetadataRec:
     name: str
-    metadata: dict[str, str]
+    metadata: Mapping[str, str]
 
 
 @dataclass(frozen=True, slots=True)
@@ -206,19 +207,25 @@ def parse_schema(buf: memoryview | bytes, pos: int, end: int) -> Schema:
     return Schema(sid, name, enc, data)
 
 
-def _string_map(buf: memoryview | bytes, pos: int, end: int) -> tuple[dict[str, str], int]:
-    """A ``u32`` byte-length-prefixed map of string → string, and where it ends."""
+EMPTY_MAP: Mapping[str, str] = MappingProxyType({})
+"""The empty string map every record without metadata shares (a file may hold thousands)."""
+
+
+def _string_map(buf: memoryview | bytes, pos: int, end: int) -> tuple[Mapping[str, str], int]:
+    """A ``u32`` byte-length-prefixed map of string → string (read-only), and where it ends."""
     (nbytes,) = _fixed(U32, buf, pos, end)
     pos += 4
     stop = pos + nbytes
     if stop > end:
         raise McapDamageError(pos, f"a map of {nbytes} bytes does not fit its record")
+    if not nbytes:
+        return EMPTY_MAP, stop
     out = {}
     while pos < stop:
         key, pos = string(buf, pos, stop)
         value, pos = string(buf, pos, stop)
         out[key] = value
-    return out, stop
+    return MappingProxyType(out), stop
 
 
 def parse_channel(buf: memoryview | bytes, pos: int, end: int) -> ChannelRec:
