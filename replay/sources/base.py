@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, NamedTuple, Protocol
 
 from replay.sources._fast import fast_constructor
@@ -92,8 +93,11 @@ class Channel:
     count: int
     first_ns: int | None
     last_ns: int | None
-    metadata: Mapping[str, str] = field(default_factory=dict, hash=False)
-    """The channel's metadata map (MCAP; empty for the other formats)."""
+    metadata: Mapping[str, str] = field(default_factory=lambda: _NO_METADATA, hash=False)
+    """The channel's metadata map, read-only (MCAP; empty for the other formats)."""
+
+
+_NO_METADATA: Mapping[str, str] = MappingProxyType({})
 
 
 class RawMessage(NamedTuple):
@@ -121,7 +125,8 @@ class Undecoded:
             text = self.data.decode()
         except UnicodeDecodeError:
             return self.data.hex(" ")
-        return text if text.isprintable() or not text else self.data.hex(" ")
+        return text if all(c.isprintable() or c in "\t\n\r" for c in text) else (
+            self.data.hex(" "))
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

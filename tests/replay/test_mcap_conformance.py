@@ -307,3 +307,11 @@ def test_a_bag_output_says_what_it_leaves_out(shared_dir: Path, tmp_path: Path) 
     assert code == 0
     (line,) = [line for line in err.splitlines() if "warning" in line]
     assert "cannot hold attachments" in line and "1 attachment(s)" in line
+
+
+def test_undecoded_payloads_show_as_text_or_hex() -> None:
+    from replay.sources import Undecoded
+
+    assert Undecoded(encoding="text", data=b"ok\nthen").text == "ok\nthen"
+    assert Undecoded(encoding="a", data=b"\x01\x02\x03").text == "01 02 03"
+    assert Undecoded(encoding="a", data=b"\xff").text == "ff"
