@@ -140,10 +140,12 @@ def view_recording(
                 order: npt.NDArray[np.int64] | None = None
                 messages: Iterator[Message] = iter(())
                 if not by_columns:
-                    messages = rec.messages(topics=topics, start=start_ns, end=end_ns)
+                    messages = rec.messages(topics=topics, start=start_ns, end=end_ns,
+                                            undecodable="raw")
                 elif rest:
                     order = np.sort(np.concatenate([ranks[t] for t in rest]))
-                    messages = rec.messages(topics=rest, start=start_ns, end=end_ns)
+                    messages = rec.messages(topics=rest, start=start_ns, end=end_ns,
+                                            undecodable="raw")
                 for position, msg in enumerate(messages):
                     index = position if order is None else int(order[position])
                     sink.set_frame(index, stamp_ns=msg.stamp_ns, log_time_ns=msg.log_time_ns)

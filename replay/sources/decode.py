@@ -16,7 +16,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
-from replay.errors import RecordingError, brief
+from replay.errors import RecordingError, UnknownEncodingError, brief
 from replay.sources.base import Channel
 from replay.sources.columns import ColumnDecodeError, Plan, plan_for
 from replay.sources.msg_path import store_with
@@ -218,8 +218,9 @@ class DecoderFactory:
             return ChannelDecoder(channel.topic, channel.msgtype, decode_json, _json_stamp, False)
         if encoding == "protobuf":
             return self._build_protobuf(channel)
-        raise RecordingError(
-            self.path, f"topic {channel.topic}: unsupported message encoding {encoding!r}"
+        raise UnknownEncodingError(
+            self.path, f"topic {channel.topic}: cannot decode message encoding {encoding!r} "
+                       "(cdr, ros1, json and protobuf decode; echo --raw prints the bytes)",
         )
 
     def _build_protobuf(self, channel: Channel) -> ChannelDecoder:
