@@ -538,3 +538,12 @@ def calibration(recording: str, calibrations: tuple[str, ...], truth_topic: str,
     for s in scores:
         click.echo(f"{s.method}: " + ", ".join(
             f"{e.name} {e.rotation_deg:.3f}° {e.translation_mm:.1f} mm" for e in s.sensors))
+
+
+def _register() -> None:
+    from metrics.kitti_val_cli import kitti_val
+
+    metrics.add_command(kitti_val)
+
+
+_register()

@@ -22,6 +22,7 @@ points a tracker never reaches count as 0).
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,11 +38,15 @@ __all__ = [
     "NUM_SAMPLE_POINTS",
     "ClearKitti",
     "Mot3dResult",
+    "Mot3dSequence",
     "ScriptState",
     "clear_kitti",
+    "clear_kitti_split",
     "evaluate_3dmot",
     "evaluate_3dmot_files",
+    "evaluate_3dmot_split",
     "recall_thresholds",
+    "script_num_frames",
 ]
 
 F64 = npt.NDArray[np.float64]
@@ -87,6 +92,8 @@ class Mot3dResult:
     """The figures with every track kept (threshold −10000)."""
     thresholds: tuple[float, ...]
     recalls: tuple[float, ...]
+    curve: tuple[tuple[float, float, float, float], ...] = ()
+    """``(recall, sMOTA, MOTA, MOTP)`` at each threshold (the script's recall curves)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +101,11 @@ class _Frame:
     gt: KittiLabels
     dc: KittiLabels
     trk: KittiLabels
+    sim: F64
+    """``(G, T)`` similarity of the frame's ground truth and every track (any threshold keeps a
+    subset of the columns)."""
+    assignments: dict[bytes, list[tuple[int, int]]] = field(default_factory=dict)
+    """The Hungarian pairs per subset of kept tracks (the same subset, the same pairs)."""
 
 
 def _similarity(gt: KittiLabels, trk: KittiLabels, iou3d: bool) -> F64:
@@ -118,7 +130,8 @@ def _overlap(a: F64, b: F64, *, union: bool) -> F64:
         return np.asarray(np.where(inter > 0, inter / denom, 0.0), dtype=np.float64)
 
 
-def _frames(gt: KittiLabels, trk: KittiLabels, cls: str, num_frames: int) -> list[_Frame]:
+def _frames(gt: KittiLabels, trk: KittiLabels, cls: str, num_frames: int, iou3d: bool = True
+            ) -> list[_Frame]:
     wanted = [CLASS_IDS[cls]] + ([CLASS_IDS[NEIGHBOURS[cls]]] if cls in NEIGHBOURS else [])
     dontcare = CLASS_IDS["dontcare"]
     out = []
@@ -130,8 +143,11 @@ def _frames(gt: KittiLabels, trk: KittiLabels, cls: str, num_frames: int) -> lis
     g, r = keep(gt), keep(trk)
     for f in range(num_frames):
         gf = g.rows(g.frame == f)
-        out.append(_Frame(gt=gf.rows(gf.classes != dontcare), dc=gf.rows(gf.classes == dontcare),
-                          trk=r.rows((r.frame == f) & (r.classes != dontcare))))
+        g_f = gf.rows(gf.classes != dontcare)
+        t_f = r.rows((r.frame == f) & (r.classes != dontcare))
+        sim = _similarity(g_f, t_f, iou3d) if g_f.ids.size and t_f.ids.size else np.zeros(
+            (g_f.ids.size, t_f.ids.size))
+        out.append(_Frame(gt=g_f, dc=gf.rows(gf.classes == dontcare), trk=t_f, sim=sim))
     return out
 
 
@@ -148,15 +164,71 @@ class ScriptState:
     scores: dict[int, float] | None = None
 
 
+@dataclass(slots=True)
+class _Counts:
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+    n_gt: int = 0
+    total_cost: float = 0.0
+    scores: list[float] = field(default_factory=list)
+    id_switches: int = 0
+    fragments: int = 0
+    mt: int = 0
+    ml: int = 0
+    n_traj: int = 0
+
+
 def clear_kitti(frames: list[_Frame], *, cls: str, threshold: float = -10000.0,
                 recall: float = 1.0, iou3d: bool = True, min_overlap: float | None = None,
                 min_height: float = 25.0, max_occlusion: int = 2, max_truncation: int = 0,
                 state: ScriptState | None = None) -> ClearKitti:
     """``compute3rdPartyMetrics(threshold, recall)`` of one sequence's frames; pass the same
     :class:`ScriptState` to successive calls to reproduce the script's figures."""
-    st = state if state is not None else ScriptState()
+    return clear_kitti_split([frames], cls=cls, threshold=threshold, recall=recall,
+                             iou3d=iou3d, min_overlap=min_overlap, min_height=min_height,
+                             max_occlusion=max_occlusion, max_truncation=max_truncation,
+                             states=[state if state is not None else ScriptState()])
+
+
+def clear_kitti_split(sequences: Sequence[list[_Frame]], *, cls: str,
+                      states: Sequence[ScriptState], threshold: float = -10000.0,
+                      recall: float = 1.0, iou3d: bool = True, min_overlap: float | None = None,
+                      min_height: float = 25.0, max_occlusion: int = 2, max_truncation: int = 0
+                      ) -> ClearKitti:
+    """``compute3rdPartyMetrics(threshold, recall)`` over the sequences of a split (counts
+    summed over the sequences, each track's mean score within its sequence, trajectories per
+    sequence), one :class:`ScriptState` per sequence carried between calls."""
+    if len(states) != len(sequences):
+        raise MetricsError(f"{len(sequences)} sequences but {len(states)} script states")
+    total = _Counts()
+    for frames, st in zip(sequences, states, strict=True):
+        _sequence_counts(frames, st, total, cls=cls, threshold=threshold,
+                         overlap_min=min_overlap if min_overlap is not None else (
+                             0.25 if iou3d else 0.5),
+                         min_height=min_height, max_occlusion=max_occlusion,
+                         max_truncation=max_truncation)
+    tp, fp, fn, n_gt, ids_sw = total.tp, total.fp, total.fn, total.n_gt, total.id_switches
+    n_eval = total.n_traj
+    mota = 1.0 - (fn + fp + ids_sw) / n_gt if n_gt else -np.inf
+    smota = (min(1.0, max(0.0, 1.0 - (fn + fp + ids_sw - (1 - recall) * n_gt) / (recall * n_gt)))
+             if n_gt else -np.inf)
+    return ClearKitti(
+        mota=mota, motp=total.total_cost / tp if tp else 0.0, smota=smota,
+        moda=1.0 - (fn + fp) / n_gt if n_gt else -np.inf,
+        recall=tp / (tp + fn) if tp + fp and tp + fn else 0.0,
+        precision=tp / (tp + fp) if tp + fp and tp + fn else 0.0,
+        tp=tp, fp=fp, fn=fn, id_switches=ids_sw, fragments=total.fragments,
+        mt=total.mt / n_eval if n_eval else 0.0, ml=total.ml / n_eval if n_eval else 0.0,
+        n_gt=n_gt, scores=tuple(total.scores),
+    )  # fmt: skip
+
+
+def _sequence_counts(frames: list[_Frame], st: ScriptState, out: _Counts, *, cls: str,
+                     threshold: float, overlap_min: float, min_height: float,
+                     max_occlusion: int, max_truncation: int) -> None:
+    """One sequence's part of ``compute3rdPartyMetrics``, added to ``out``."""
     sticky = st.matched
-    overlap_min = min_overlap if min_overlap is not None else (0.25 if iou3d else 0.5)
     neighbour = CLASS_IDS.get(NEIGHBOURS.get(cls, ""), -99)
     # each track's score: its mean over the sequence; tracks below the threshold are dropped
     ids = np.concatenate([fr.trk.ids for fr in frames] + [np.zeros(0, np.int64)])
@@ -170,22 +242,28 @@ def clear_kitti(frames: list[_Frame], *, cls: str, threshold: float = -10000.0,
     st.scores = mean
     tp = fp = fn = n_gt = 0
     total_cost = 0.0
-    scores: list[float] = []
+    scores = out.scores
     traj: dict[int, list[int]] = defaultdict(list)
     ign_traj: dict[int, list[bool]] = defaultdict(list)
     for f_index, fr in enumerate(frames):
         track_scores = np.asarray([mean[int(i)] for i in fr.trk.ids], dtype=np.float64)
-        t = fr.trk.rows(track_scores >= threshold) if fr.trk.ids.size else fr.trk
-        t_scores = track_scores[track_scores >= threshold] if fr.trk.ids.size else track_scores
+        kept = track_scores >= threshold
+        t = fr.trk.rows(kept) if fr.trk.ids.size else fr.trk
+        t_scores = track_scores[kept] if fr.trk.ids.size else track_scores
         g = fr.gt
         ng, nt = g.ids.size, t.ids.size
         n_gt += ng
-        cost = 1.0 - _similarity(g, t, iou3d) if ng and nt else np.zeros((ng, nt))
+        cost = 1.0 - fr.sim[:, kept] if ng and nt else np.zeros((ng, nt))
         cost = np.where(cost <= 1.0 - overlap_min, cost, MAX_COST)
         assigned: list[tuple[int, int]] = []
         if ng and nt:
-            rows, cols = linear_sum_assignment(cost)
-            assigned = list(zip(rows.tolist(), cols.tolist(), strict=True))
+            key = np.packbits(kept).tobytes()
+            cached = fr.assignments.get(key)
+            if cached is None:
+                rows, cols = linear_sum_assignment(cost)
+                cached = list(zip(rows.tolist(), cols.tolist(), strict=True))
+                fr.assignments[key] = cached
+            assigned = cached
         tracker_of = np.full(ng, -1, np.int64)
         valid = np.zeros(nt, bool)
         overlaps = np.zeros(ng)
@@ -227,19 +305,16 @@ def clear_kitti(frames: list[_Frame], *, cls: str, threshold: float = -10000.0,
         fn += ng - len(assigned) - ignored_fn
         fp += nt - (int(valid.sum()) - ignored_tp) - int(ignored_trk.sum()) - ignored_tp + pairs
     ids_sw, frag, mt, ml, n_tr = _trajectories(traj, ign_traj)
-    n_eval = n_tr
-    mota = 1.0 - (fn + fp + ids_sw) / n_gt if n_gt else -np.inf
-    smota = (min(1.0, max(0.0, 1.0 - (fn + fp + ids_sw - (1 - recall) * n_gt) / (recall * n_gt)))
-             if n_gt else -np.inf)
-    return ClearKitti(
-        mota=mota, motp=total_cost / tp if tp else 0.0, smota=smota,
-        moda=1.0 - (fn + fp) / n_gt if n_gt else -np.inf,
-        recall=tp / (tp + fn) if tp + fp and tp + fn else 0.0,
-        precision=tp / (tp + fp) if tp + fp and tp + fn else 0.0,
-        tp=tp, fp=fp, fn=fn, id_switches=ids_sw, fragments=frag,
-        mt=mt / n_eval if n_eval else 0.0, ml=ml / n_eval if n_eval else 0.0, n_gt=n_gt,
-        scores=tuple(scores),
-    )  # fmt: skip
+    out.tp += tp
+    out.fp += fp
+    out.fn += fn
+    out.n_gt += n_gt
+    out.total_cost += total_cost
+    out.id_switches += ids_sw
+    out.fragments += frag
+    out.mt += mt
+    out.ml += ml
+    out.n_traj += n_tr
 
 
 def _trajectories(traj: dict[int, list[int]], ign: dict[int, list[bool]]
@@ -298,30 +373,67 @@ def recall_thresholds(scores: tuple[float, ...], num_gt: int,
     return thresholds[1:], recalls[1:]
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Mot3dSequence:
+    """One sequence of a split: its ground truth, the tracks, and the number of frames the
+    script evaluates (:func:`script_num_frames`)."""
+
+    name: str
+    gt: KittiLabels
+    tracks: KittiLabels
+    num_frames: int
+
+
+def script_num_frames(seqmap_frames: int, gt: KittiLabels) -> int:
+    """The frames AB3DMOT's script walks for a sequence: the seqmap's count, grown (as its
+    loader grows its frame list) by at least 500 whenever a ground-truth row lies beyond it —
+    e.g. 0012's labels reach frame 78 while the seqmap says 78 frames."""
+    n = seqmap_frames
+    for f in gt.frame.tolist():
+        if f >= n:
+            n += max(500, f - n)
+            n = max(n, f + 1)
+    return n
+
+
 def evaluate_3dmot(gt: KittiLabels, tracks: KittiLabels, *, cls: str, num_frames: int,
                    iou3d: bool = True, min_overlap: float | None = None) -> Mot3dResult:
     """sAMOTA, AMOTA, AMOTP of one sequence and class (``car``, ``pedestrian``, ``cyclist``)."""
+    seq = Mot3dSequence(name=Path(gt.path).stem, gt=gt, tracks=tracks, num_frames=num_frames)
+    return evaluate_3dmot_split([seq], cls=cls, iou3d=iou3d, min_overlap=min_overlap)
+
+
+def evaluate_3dmot_split(sequences: Sequence[Mot3dSequence], *, cls: str, iou3d: bool = True,
+                         min_overlap: float | None = None) -> Mot3dResult:
+    """sAMOTA, AMOTA, AMOTP of a split (AB3DMOT's ``evaluate_kitti3dmot.py`` over a seqmap):
+    the recall thresholds from the true positives of every sequence, each threshold's counts
+    summed over the sequences."""
     if cls not in ("car", "pedestrian", "cyclist"):
         raise MetricsError(f"AB3DMOT evaluates car, pedestrian and cyclist, not {cls!r}")
-    if iou3d and tracks.ids.size and np.any(tracks.location_in_camera_m <= -1000):
-        raise MetricsError(f"{tracks.path}: tracks without 3D boxes (location -1000) cannot be "
-                           "scored by 3D IoU; use iou3d=False")
-    frames = _frames(gt, tracks, cls, num_frames)
-    kw = {"cls": cls, "iou3d": iou3d, "min_overlap": min_overlap, "state": ScriptState()}
-    full = clear_kitti(frames, **kw)  # type: ignore[arg-type]
+    for seq in sequences:
+        trk = seq.tracks
+        if iou3d and trk.ids.size and np.any(trk.location_in_camera_m <= -1000):
+            raise MetricsError(f"{trk.path}: tracks without 3D boxes (location -1000) cannot be "
+                               "scored by 3D IoU; use iou3d=False")
+    frames = [_frames(q.gt, q.tracks, cls, q.num_frames, iou3d) for q in sequences]
+    states = [ScriptState() for _ in sequences]
+    kw = {"cls": cls, "iou3d": iou3d, "min_overlap": min_overlap, "states": states}
+    full = clear_kitti_split(frames, **kw)  # type: ignore[arg-type]
     thresholds, recalls = recall_thresholds(full.scores, full.tp + full.fn)
     s = m = p = 0.0
     best, best_thr = 0.0, -10000.0
+    curve: list[tuple[float, float, float, float]] = []
     for thr, rec in zip(thresholds, recalls, strict=True):
-        r = clear_kitti(frames, threshold=thr, recall=rec, **kw)  # type: ignore[arg-type]
+        r = clear_kitti_split(frames, threshold=thr, recall=rec, **kw)  # type: ignore[arg-type]
         s, m, p = s + r.smota, m + r.mota, p + r.motp
+        curve.append((rec, r.smota, r.mota, r.motp))
         if r.mota > best:
             best, best_thr = r.mota, thr
     n = NUM_SAMPLE_POINTS - 1
-    at_best = clear_kitti(frames, threshold=best_thr, **kw)  # type: ignore[arg-type]
+    at_best = clear_kitti_split(frames, threshold=best_thr, **kw)  # type: ignore[arg-type]
     return Mot3dResult(samota=s / n, amota=m / n, amotp=p / n, best=at_best,
                        best_threshold=best_thr, all_tracks=full, thresholds=tuple(thresholds),
-                       recalls=tuple(recalls))
+                       recalls=tuple(recalls), curve=tuple(curve))
 
 
 def evaluate_3dmot_files(gt_path: str | Path, tracks_path: str | Path, *, cls: str,

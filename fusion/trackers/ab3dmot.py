@@ -4,11 +4,11 @@
 One tracker per class (ids from one counter). Each frame every track is predicted by the 10-D
 filter (:class:`~fusion.trackers.motion.Box3DModel`); optionally the predictions are moved by
 the ego motion since the previous frame (AB3DMOT moves the positions only); detections and
-predictions are associated by 3D GIoU or centre distance (negated), by the Hungarian algorithm
-or greedily, and pairs below the class's threshold are dropped; the matched filters are updated
-after AB3DMOT's heading correction; unmatched detections start tracks. A track is reported while
-``time_since_update < max_age`` and ``hits >= min_hits`` (or during the first ``min_hits``
-frames), with the filter's box, and removed at ``time_since_update >= max_age``.
+predictions are associated by 3D IoU, 3D GIoU or centre distance (negated), by the Hungarian
+algorithm or greedily, and pairs below the class's threshold are dropped; the matched filters are
+updated after AB3DMOT's heading correction; unmatched detections start tracks. A track is
+reported while ``time_since_update < max_age`` and ``hits >= min_hits`` (or during the first
+``min_hits`` frames), with the filter's box, and removed at ``time_since_update >= max_age``.
 
 The filter tracks the box's bottom centre, as AB3DMOT tracks KITTI's ``location``; boxes come
 and go as centres in the detections' frame (z up).
@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from fusion.trackers.box3d import centre_distance, giou_pairs
+from fusion.trackers.box3d import centre_distance, giou_pairs, iou_3d
 from fusion.trackers.core import (
     CONFIRMED,
     TENTATIVE,
@@ -34,19 +34,21 @@ from fusion.trackers.core import (
 )
 from fusion.trackers.motion import Box3DModel
 
-__all__ = ["POINTRCNN_KITTI", "Ab3dmotParams", "Ab3dmotTracker", "ClassSettings"]
+__all__ = ["AB3DMOT_2020", "POINTRCNN_KITTI", "SETTINGS", "Ab3dmotParams", "Ab3dmotTracker",
+           "ClassSettings"]
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 
-METRICS = ("giou_3d", "dist_3d")
+METRICS = ("iou_3d", "giou_3d", "dist_3d")
 ALGORITHMS = ("hungarian", "greedy")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ClassSettings:
-    """One class's association and life cycle: ``metric`` ``giou_3d`` (``threshold`` the
-    least GIoU) or ``dist_3d`` (``threshold`` the largest centre distance, metres);
+    """One class's association and life cycle: ``metric`` ``iou_3d`` or ``giou_3d``
+    (``threshold`` the least IoU / GIoU) or ``dist_3d`` (``threshold`` the largest centre
+    distance, metres);
     ``algorithm`` ``hungarian`` or ``greedy``; ``min_hits``; ``max_age``."""
 
     metric: str
@@ -64,7 +66,20 @@ POINTRCNN_KITTI: Mapping[str, ClassSettings] = {
     "Cyclist": ClassSettings(metric="dist_3d", threshold=2.0, algorithm="hungarian",
                              min_hits=3, max_age=4),
 }
-"""AB3DMOT's settings for PointRCNN detections on KITTI (``model.py`` ``get_param``)."""
+"""AB3DMOT's settings for PointRCNN detections on KITTI (``model.py`` ``get_param``, the 2022
+code)."""
+
+_IOU_2020 = ClassSettings(metric="iou_3d", threshold=0.01, algorithm="hungarian", min_hits=3,
+                          max_age=2)
+AB3DMOT_2020: Mapping[str, ClassSettings] = {"Car": _IOU_2020, "Pedestrian": _IOU_2020,
+                                             "Cyclist": _IOU_2020}
+"""The 2020 code's settings, one for every class (``AB3DMOT_libs/model.py`` @ 84f978c, the
+code behind the README's 2020 val table): 3D IoU ≥ 0.01, Hungarian, ``min_hits`` 3,
+``max_age`` 2."""
+
+SETTINGS: Mapping[str, Mapping[str, ClassSettings]] = {"2022": POINTRCNN_KITTI,
+                                                        "2020": AB3DMOT_2020}
+"""The named per-class settings (``fusion-replay metrics kitti-val --settings``)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -94,7 +109,9 @@ def from_state(x: F64) -> F64:
 class Ab3dmotTracker:
     """AB3DMOT-style 3D tracking: one track table for every configured class (column ``cls``:
     the class's index in ``params.classes``), each class associated on its own with its own
-    settings, ids from one counter.
+    settings, ids from one counter. Column ``det``: the index of the detection that updated or
+    started each track this frame (-1: none), for callers that carry a detection's other
+    fields (its image box) with the track, as AB3DMOT's ``info`` does.
 
     Every row's filter is independent of the others, so predicting, updating and starting the
     tracks of all classes together gives the numbers of one tracker per class; births are
@@ -112,7 +129,7 @@ class Ab3dmotTracker:
         self.model = Box3DModel()
         self.table = TrackTable(trail_length=trail_length, trail_dim=3, first_id=first_id)
         self.table.declare(x=np.zeros((0, 10)), P=np.zeros((0, 10, 10)),
-                           cls=np.zeros(0, np.int64))
+                           cls=np.zeros(0, np.int64), det=np.zeros(0, np.int64))
         self.frame = 0
 
     def rows_of(self, name: str) -> I64:
@@ -129,6 +146,7 @@ class Ab3dmotTracker:
         if len(t):
             self.model.predict_in_place(t["x"], t["P"])
             t["since_update"] += 1
+            t["det"][:] = -1
             if ego is not None:
                 t["x"][:, :3] = t["x"][:, :3] @ ego[:3, :3].T + ego[:3, 3]
         index = self._index
@@ -140,12 +158,13 @@ class Ab3dmotTracker:
             t["since_update"][r_all] = 0
             t["hits"][r_all] += 1
             t["scores"][r_all] = dets.scores[d_all]
+            t["det"][r_all] = d_all
             t.set_labels(r_all, dets, d_all)
         if born.size:
             x0, P0 = self.model.initiate(to_state(dets.boxes[born]))
             t.add(labels=[dets.labels[i] for i in born.tolist()], scores=dets.scores[born],
                   frame=self.frame, state=TENTATIVE, hits=1,
-                  extra={"x": x0, "P": P0, "cls": det_cls[born]})
+                  extra={"x": x0, "P": P0, "cls": det_cls[born], "det": born})
         boxes = from_state(t["x"])
         t.push_trail(boxes[:, :3])
         cls = t["cls"]
@@ -188,7 +207,10 @@ class Ab3dmotTracker:
             if d.size == 0 or r.size == 0:
                 born.append(d)
                 continue
-            if s.metric == "giou_3d":
+            if s.metric == "iou_3d":
+                aff = iou_3d(dets.boxes[d], pred[r])
+                thr = s.threshold
+            elif s.metric == "giou_3d":
                 aff = giou[start : start + d.size * r.size].reshape(d.size, r.size)
                 start += d.size * r.size
                 thr = s.threshold
