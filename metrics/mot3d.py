@@ -132,12 +132,16 @@ def _overlap(a: F64, b: F64, *, union: bool) -> F64:
 
 def _frames(gt: KittiLabels, trk: KittiLabels, cls: str, num_frames: int, iou3d: bool = True
             ) -> list[_Frame]:
-    wanted = [CLASS_IDS[cls]] + ([CLASS_IDS[NEIGHBOURS[cls]]] if cls in NEIGHBOURS else [])
     dontcare = CLASS_IDS["dontcare"]
+    loaded = (cls, *((NEIGHBOURS[cls],) if cls in NEIGHBOURS else ()), "dontcare")
     out = []
 
     def keep(t: KittiLabels) -> KittiLabels:
-        ok = np.isin(t.classes, [*wanted, dontcare]) & ((t.ids != -1) | (t.classes == dontcare))
+        # the script's loader: a row is read when one of the names is part of its type name
+        # (so KITTI's "Person" rows, neither "pedestrian" nor "person_sitting", are not read)
+        names = np.unique(t.type_names)
+        read = [n for n in names.tolist() if any(w in n.lower() for w in loaded)]
+        ok = np.isin(t.type_names, read) & ((t.ids != -1) | (t.classes == dontcare))
         return t.rows(ok)
 
     g, r = keep(gt), keep(trk)
