@@ -95,6 +95,59 @@ class _Frame:
     calib: KittiCalibration
     velodyne: Path | None
     image: Path | None
+    camera: CameraDetections | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CameraDetections:
+    """Image detections (RRC and the like): ``frame``, ``xyxy_px`` ``(N, 4)``, ``scores``,
+    ``class_names`` per row."""
+
+    frame: npt.NDArray[np.int64]
+    xyxy_px: F64
+    scores: F64
+    class_names: tuple[str, ...]
+
+    def rows(self, mask: npt.NDArray[np.bool_]) -> CameraDetections:
+        idx = np.flatnonzero(mask)
+        return CameraDetections(frame=self.frame[idx], xyxy_px=self.xyxy_px[idx],
+                                scores=self.scores[idx],
+                                class_names=tuple(self.class_names[i] for i in idx.tolist()))
+
+
+def read_camera_detections(path: str | Path, class_name: str) -> CameraDetections:
+    """A 2D detection file ``frame,x1,y1,x2,y2,score`` per line (RRC's KITTI files)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise KittiFormatError(p, f"cannot read: {err}") from err
+    rows: list[list[float]] = []
+    for n, raw in enumerate(text.splitlines(), start=1):
+        if not raw.strip():
+            continue
+        parts = [x.strip() for x in raw.split(",")]
+        if len(parts) != 6:
+            raise KittiFormatError(p, f"expected 6 comma-separated fields "
+                                   f"(frame,x1,y1,x2,y2,score), got {len(parts)}", line=n)
+        try:
+            vals = [float(x) for x in parts]
+        except ValueError as err:
+            raise KittiFormatError(p, f"not a number: {err}", line=n) from err
+        if not vals[0].is_integer() or vals[0] < 0:
+            raise KittiFormatError(p, f"frame {parts[0]} is not a frame number", line=n)
+        rows.append(vals)
+    a = np.asarray(rows, dtype=np.float64).reshape(len(rows), 6)
+    return CameraDetections(frame=a[:, 0].astype(np.int64), xyxy_px=a[:, 1:5].copy(),
+                            scores=a[:, 5].copy(), class_names=(class_name,) * len(rows))
+
+
+def _concat_camera(parts: Sequence[CameraDetections]) -> CameraDetections:
+    return CameraDetections(
+        frame=np.concatenate([c.frame for c in parts]),
+        xyxy_px=np.concatenate([c.xyxy_px for c in parts]).reshape(-1, 4),
+        scores=np.concatenate([c.scores for c in parts]),
+        class_names=tuple(n for c in parts for n in c.class_names))
 
 
 def detect_layout(root: Path) -> Layout:
@@ -134,7 +187,8 @@ def _object_frames(root: Path, names: Sequence[str] | None,
 
 
 def _tracking_frames(root: Path, sequence: str | None, frames: Sequence[str] | None,
-                     det_files: Sequence[Path]) -> list[_Frame]:
+                     det_files: Sequence[Path],
+                     camera: CameraDetections | None = None) -> list[_Frame]:
     if sequence is None:
         found = sorted(p.stem for p in (root / "label_02").glob("*.txt"))
         if len(found) != 1:
@@ -167,7 +221,8 @@ def _tracking_frames(root: Path, sequence: str | None, frames: Sequence[str] | N
             calib=calib,
             velodyne=_need(velo_dir / f"{stem}.bin", "point cloud") if velo_dir.is_dir()
             else None,
-            image=_need(image_dir / f"{stem}.png", "image") if image_dir.is_dir() else None))
+            image=_need(image_dir / f"{stem}.png", "image") if image_dir.is_dir() else None,
+            camera=None if camera is None else camera.rows(camera.frame == k)))
     return out
 
 
@@ -231,8 +286,11 @@ def _wanted(labels: KittiLabels, classes: Sequence[str]) -> KittiLabels:
 def kitti_to_mcap(*, root: Path, out_path: Path, frames: Sequence[str] | None = None,
                   sequence: str | None = None, detections_paths: Sequence[Path] = (),
                   classes: Sequence[str] = DEFAULT_CLASSES, raw_image: bool = False,
-                  overwrite: bool = False, start_ns: int = START_NS) -> KittiRecordingSummary:
-    """Convert KITTI object frames or one tracking sequence under ``root`` into a recording."""
+                  overwrite: bool = False, start_ns: int = START_NS,
+                  camera_paths: Sequence[tuple[Path, str]] = ()) -> KittiRecordingSummary:
+    """Convert KITTI object frames or one tracking sequence under ``root`` into a recording;
+    ``camera_paths``: image detection files ``(path, class name)`` for ``/detections/camera``
+    (tracking layout)."""
     from replay.sources.writer import McapWriter
 
     root, out_path = Path(root), Path(out_path)
@@ -251,7 +309,10 @@ def kitti_to_mcap(*, root: Path, out_path: Path, frames: Sequence[str] | None = 
         names = None if frames is None else [f.zfill(6) if f.isdigit() else f for f in frames]
         items = _object_frames(root, names, det_files)
     else:
-        items = _tracking_frames(root, sequence, frames, det_files)
+        cams = [read_camera_detections(_need(Path(cp), "camera detection file"), name)
+                for cp, name in camera_paths]
+        items = _tracking_frames(root, sequence, frames, det_files,
+                                 _concat_camera(cams) if cams else None)
     if not items:
         raise ConversionError(f"{root}: no frames to convert")
     static_calib = all(f.calib.same_as(items[0].calib) for f in items)
@@ -288,6 +349,8 @@ def _write(out: McapWriter, items: Sequence[_Frame], *, layout: Layout, classes:
     topics += [dt.IMAGE] if has_images else []
     topics += [dt.IMAGE_RAW] if has_images and raw_image else []
     topics += [dt.LIDAR_DETECTIONS, dt.LIDAR_DETECTIONS_2D] if has_dets else []
+    has_camera = any(f.camera is not None for f in items)
+    topics += [dt.CAMERA_DETECTIONS] if has_camera else []
     for topic in topics:
         out.add_topic(topic, dt.TOPICS[topic], latched=topic == dt.TF_STATIC)
     mount = (dt.BASE_FRAME, dt.LIDAR_FRAME, (0.0, 0.0, VELODYNE_HEIGHT_M), (0.0, 0.0, 0.0, 1.0))
@@ -343,6 +406,21 @@ def _write(out: McapWriter, items: Sequence[_Frame], *, layout: Layout, classes:
             det = _wanted(f.detections, classes) if f.detections is not None else None
             _write_detections(out, stamp, det, f.calib)
             counts["det"] += 0 if det is None else int(det.frame.size)
+        if has_camera:
+            _write_camera(out, stamp, f.camera)
+            counts["det"] += 0 if f.camera is None else int(f.camera.frame.size)
+
+
+def _write_camera(out: McapWriter, stamp: int, cam: CameraDetections | None) -> None:
+    n = 0 if cam is None else int(cam.frame.size)
+    scores = np.full((n, len(dt.CLASSES)), np.nan)
+    xyxy = np.zeros((0, 4)) if cam is None else cam.xyxy_px
+    if cam is not None:
+        for i, name in enumerate(cam.class_names):
+            scores[i, dt.CLASSES.index(name)] = cam.scores[i]
+    out.write_raw(dt.CAMERA_DETECTIONS, stamp, dt.encode_boxes_2d(
+        stamp, dt.CAMERA_FRAME, dt.BoxSet2D(xyxy_px=xyxy, scores=scores,
+                                           class_names=dt.CLASSES)))
 
 
 def _write_detections(out: McapWriter, stamp: int, det: KittiLabels | None,
@@ -403,6 +481,76 @@ def kitti_tracking_to_mcap(*, labels_path: Path, detections_paths: Sequence[Path
                          start_ns=start_ns)
 
 
+def read_seqmap_names(path: Path) -> list[str]:
+    """The sequences of a KITTI seqmap (``NNNN empty 000000 FRAMES`` per line)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConversionError(f"{path}: cannot read the seqmap: {err}") from err
+    names = []
+    for n, raw in enumerate(text.splitlines(), start=1):
+        parts = raw.split()
+        if not parts:
+            continue
+        if len(parts) != 4:
+            raise ConversionError(f"{path}:{n}: expected 'SEQUENCE empty START FRAMES', got "
+                                  f"{raw!r}")
+        names.append(parts[0])
+    if not names:
+        raise ConversionError(f"{path}: the seqmap lists no sequence")
+    return names
+
+
+def split_files(*, root: Path, sequence: str, detections_dir: Path | None, detector: str,
+                camera_dir: Path | None, classes: Sequence[str]
+                ) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """One sequence's AB3DMOT per-class detection files (``<detector>_<Class>_val/SEQ.txt``)
+    and image detection files (``<camera_dir>/<Class>/SEQ.txt``); every named file must exist
+    (a class folder that is absent altogether is skipped: RRC has no cyclists)."""
+    dets: list[Path] = []
+    cams: list[tuple[Path, str]] = []
+    for cls in classes:
+        if detections_dir is not None:
+            folder = detections_dir / f"{detector}_{cls}_val"
+            if folder.is_dir():
+                dets.append(_need(folder / f"{sequence}.txt", f"{detector} {cls} detection file"))
+        if camera_dir is not None and (camera_dir / cls).is_dir():
+            cams.append((_need(camera_dir / cls / f"{sequence}.txt", f"camera {cls} detection "
+                               "file"), cls))
+    if detections_dir is not None and not dets:
+        raise ConversionError(f"{detections_dir}: no {detector}_<Class>_val/ folder for "
+                              f"{', '.join(classes)}")
+    return dets, cams
+
+
+def kitti_split_to_mcaps(*, root: Path, out_dir: Path, sequences: Sequence[str],
+                         detections_dir: Path | None = None, detector: str = "pointrcnn",
+                         camera_dir: Path | None = None, classes: Sequence[str] = DEFAULT_CLASSES,
+                         overwrite: bool = False) -> list[KittiRecordingSummary]:
+    """Every sequence of a split into ``out_dir/SEQ.mcap`` (a progress bar on a terminal).
+    All inputs are checked before the first recording is written."""
+    from tqdm import tqdm
+
+    from replay.progress import show_bar
+
+    root = Path(root)
+    training = root / "training" if (root / "training" / "label_02").is_dir() else root
+    plan = []
+    for seq in sequences:
+        _need(training / "label_02" / f"{seq}.txt", f"sequence {seq}'s label file")
+        _need(training / "calib" / f"{seq}.txt", f"sequence {seq}'s calibration file")
+        plan.append((seq, *split_files(root=training, sequence=seq,
+                                       detections_dir=detections_dir, detector=detector,
+                                       camera_dir=camera_dir, classes=classes)))
+    out = []
+    for seq, dets, cams in tqdm(plan, desc="convert kitti", unit="seq", leave=False,
+                                disable=not show_bar()):
+        out.append(kitti_to_mcap(root=training, out_path=Path(out_dir) / f"{seq}.mcap",
+                                 sequence=seq, detections_paths=dets, classes=classes,
+                                 overwrite=overwrite, camera_paths=cams))
+    return out
+
+
 @click.command(name="kitti")
 @click.argument("root", required=False,
                 type=click.Path(exists=True, file_okay=False, path_type=Path))
@@ -411,7 +559,21 @@ def kitti_tracking_to_mcap(*, labels_path: Path, detections_paths: Sequence[Path
 @click.option("--frames", default=None,
               help="Comma-separated frames: object frame names (one recording, 100 ms apart, in "
               "this order) or tracking frame numbers [default: all].")
-@click.option("--sequence", default=None, help="Tracking sequence (e.g. 0012).")
+@click.option("--sequence", "sequences", multiple=True,
+              help="Tracking sequence (e.g. 0012); repeat for several (then --out is a folder).")
+@click.option("--seqmap", default=None, type=click.Path(exists=True, dir_okay=False,
+                                                        path_type=Path),
+              help="KITTI seqmap: every sequence it lists, one recording each in the --out "
+              "folder.")
+@click.option("--detections-dir", default=None,
+              type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="Folder of AB3DMOT's per-class folders <detector>_<Class>_val/SEQ.txt.")
+@click.option("--detector", default="pointrcnn", show_default=True,
+              help="The detector prefix of those folders (pvrcnn, ...).")
+@click.option("--camera-detections", "camera_dir", default=None,
+              type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="Folder of image detections <Class>/SEQ.txt (frame,x1,y1,x2,y2,score; "
+              "RRC) for /detections/camera.")
 @click.option("--detections", "detections_paths", multiple=True,
               type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="AB3DMOT-format detection file (PointRCNN); repeat for each class file.")
@@ -422,11 +584,43 @@ def kitti_tracking_to_mcap(*, labels_path: Path, detections_paths: Sequence[Path
 @click.option("--labels", "labels_path", default=None, hidden=True,
               type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Earlier interface: <training>/label_02/<sequence>.txt instead of ROOT.")
-def kitti(root: Path | None, out_path: Path, frames: str | None, sequence: str | None,
-          detections_paths: tuple[Path, ...], classes: tuple[str, ...], raw_image: bool,
-          overwrite: bool, labels_path: Path | None) -> None:
+def kitti(root: Path | None, out_path: Path, frames: str | None, sequences: tuple[str, ...],
+          seqmap: Path | None, detections_dir: Path | None, detector: str,
+          camera_dir: Path | None, detections_paths: tuple[Path, ...], classes: tuple[str, ...],
+          raw_image: bool, overwrite: bool, labels_path: Path | None) -> None:
     """Convert a KITTI training/ folder (object frames or a tracking sequence) into an MCAP
-    recording with the driving topics."""
+    recording with the driving topics; with --seqmap (or several --sequence) a tracking split
+    into one recording per sequence."""
+    if seqmap is not None or len(sequences) > 1:
+        if root is None:
+            raise click.UsageError("missing ROOT (a KITTI tracking root or training/ folder)")
+        if detections_paths or frames is not None:
+            raise click.UsageError("a split takes --detections-dir, not --detections/--frames")
+        names = read_seqmap_names(seqmap) if seqmap is not None else []
+        names += [s for s in sequences if s not in names]
+        done = kitti_split_to_mcaps(root=root, out_dir=out_path, sequences=names,
+                                    detections_dir=detections_dir, detector=detector,
+                                    camera_dir=camera_dir, classes=classes, overwrite=overwrite)
+        for s in done:
+            click.echo(f"{s.path}: {s.frames} frames, {s.ground_truth_objects} ground-truth "
+                       f"objects, {s.detections} detections, {s.points} points, {s.images} "
+                       "images")
+        return
+    sequence = sequences[0] if sequences else None
+    if detections_dir is not None or camera_dir is not None:
+        if root is None or sequence is None:
+            raise click.UsageError("--detections-dir/--camera-detections need ROOT and "
+                                   "--sequence (or --seqmap)")
+        training = root / "training" if (root / "training" / "label_02").is_dir() else root
+        extra, cams = split_files(root=training, sequence=sequence,
+                                  detections_dir=detections_dir, detector=detector,
+                                  camera_dir=camera_dir, classes=classes)
+        s = kitti_to_mcap(root=training, out_path=out_path, sequence=sequence,
+                          detections_paths=[*detections_paths, *extra], classes=classes,
+                          raw_image=raw_image, overwrite=overwrite, camera_paths=cams)
+        click.echo(f"{s.path}: {s.layout} layout, {s.frames} frames, {s.ground_truth_objects} "
+                   f"ground-truth objects, {s.detections} detections")
+        return
     if labels_path is not None:
         if root is not None:
             raise click.UsageError("give ROOT or --labels, not both")
