@@ -15,7 +15,7 @@ PIP := $(BIN)/python -m pip install -q --require-hashes
 # (torch==2.13.0+cpu) is not already on the machine.
 PIP_OPTS ?=
 
-.PHONY: install install-test demo test lint lock relock bench clean fuzz driving tracking kitti-tracking wheel-check
+.PHONY: install install-test demo test lint lock relock bench clean fuzz driving tracking kitti-tracking kitti-val kitti-val-check wheel-check
 
 # What the product needs (no test tools, no Ray): `make demo` and the CLI.
 $(STAMP): pyproject.toml $(LOCK_PRODUCT) Makefile
@@ -74,6 +74,27 @@ tracking: install
 kitti-tracking: install
 	nice -n 10 $(BIN)/python examples/run_comparison.py kitti-tracking --out out/kitti-tracking \
 		--kitti-root $(KITTI_TRACKING)
+
+# The KITTI tracking val split (docs/kitti_val.md): convert every sequence into an MCAP, track it
+# with ab3dmot (AB3DMOT's 2020 settings; PointRCNN, and PV-RCNN where its folders are there) and
+# score it with AB3DMOT's evaluation into out/kitti-val/report/ (long.csv, table.md|tex, figure).
+# Default: the 5 shared sequences; `make kitti-val KITTI_ROOT=DIR SEQMAP=FILE` for another split.
+KITTI_ROOT ?= $(KITTI_TRACKING)
+SEQMAP ?= $(KITTI_ROOT)/evaluate_tracking.seqmap.dev
+KITTI_DETECTORS ?= $(if $(wildcard $(KITTI_ROOT)/detections/pvrcnn_Car_val),pointrcnn pvrcnn,pointrcnn)
+
+kitti-val: install
+	nice -n 10 $(BIN)/fusion-replay convert kitti $(KITTI_ROOT) --seqmap $(SEQMAP) \
+		--detections-dir $(KITTI_ROOT)/detections --overwrite \
+		$(if $(wildcard $(KITTI_ROOT)/detections/rrc),--camera-detections $(KITTI_ROOT)/detections/rrc) \
+		--out out/kitti-val/recordings
+	nice -n 10 $(BIN)/fusion-replay metrics kitti-val $(KITTI_ROOT) --seqmap $(SEQMAP) \
+		$(foreach d,$(KITTI_DETECTORS),--detector $(d)) --out out/kitti-val
+
+# The full val split against AB3DMOT 2020's own figures (minutes): KITTI_ROOT with all 11.
+kitti-val-check: install-test
+	KITTI_VAL_ROOT=$(KITTI_ROOT) KITTI_VAL_SEQMAP=$(SEQMAP) nice -n 10 $(BIN)/python -m pytest \
+		tests/metrics/test_kitti_val.py -q -k full_val
 
 lint: install-test
 	$(BIN)/ruff check replay fusion metrics tests benchmarks examples

@@ -342,3 +342,39 @@ def test_driving_encoders_equal_rosbags_serialisation() -> None:
                               "fusion_replay_msgs/msg/GroundTruthObjectArray")
     assert [(x.id, x.occlusion, x.lidar_points, x.in_image) for x in o.objects] == [
         ("7", 0, 12, True), ("8", 3, -1, False)]
+
+
+@pytest.mark.shared
+def test_a_split_is_one_command(kitti: Path, tmp_path: Path,
+                                capsys: pytest.CaptureFixture[str]) -> None:
+    """``--seqmap`` + AB3DMOT's per-class folders + RRC image detections: one MCAP per
+    sequence, the same LiDAR detections as the files given one by one; a missing sequence file
+    is one line and nothing is written."""
+    k = kitti / "tracking"
+    seqmap = tmp_path / "one.seqmap"
+    seqmap.write_text("0012 empty 000000 000078\n")
+    out = tmp_path / "split"
+    assert main(["convert", "kitti", str(k), "--seqmap", str(seqmap), "--detections-dir",
+                 str(k / "detections"), "--camera-detections", str(k / "detections" / "rrc"),
+                 "--out", str(out)]) == 0
+    assert "0012.mcap: 78 frames" in capsys.readouterr().out
+    one = tmp_path / "one.mcap"
+    dets = [a for p in _det_files(kitti) for a in ("--detections", str(p))]
+    assert main(["convert", "kitti", str(k / "training"), "--sequence", "0012", "--out",
+                 str(one), *dets]) == 0
+    split_msgs, one_msgs = read_topics(out / "0012.mcap"), read_topics(one)
+    for topic in (dt.LIDAR_DETECTIONS, dt.LIDAR_DETECTIONS_2D, dt.GT_3D):
+        assert [repr(m.data) for m in split_msgs[topic]] == [
+            repr(m.data) for m in one_msgs[topic]]
+    cam = split_msgs[dt.CAMERA_DETECTIONS]
+    rrc = sum(1 for c in ("Car", "Pedestrian")
+              for line in (k / "detections" / "rrc" / c / "0012.txt").read_text().splitlines()
+              if line.strip() and int(line.split(",")[0]) < 78)
+    assert sum(len(m.data.detections) for m in cam) == rrc
+    capsys.readouterr()
+    assert main(["convert", "kitti", str(k), "--sequence", "0012", "--sequence", "0002",
+                 "--detections-dir", str(k / "detections"), "--out",
+                 str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "label_02/0002.txt: missing sequence 0002's label file" in err[0]
+    assert not (tmp_path / "bad").exists()
