@@ -104,6 +104,8 @@ class _Frame:
     sim: F64
     """``(G, T)`` similarity of the frame's ground truth and every track (any threshold keeps a
     subset of the columns)."""
+    in_dontcare: npt.NDArray[np.bool_]
+    """``(T,)`` tracks more than half inside a DontCare region (2D intersection over area)."""
     assignments: dict[bytes, list[tuple[int, int]]] = field(default_factory=dict)
     """The Hungarian pairs per subset of kept tracks (the same subset, the same pairs)."""
 
@@ -151,7 +153,10 @@ def _frames(gt: KittiLabels, trk: KittiLabels, cls: str, num_frames: int, iou3d:
         t_f = r.rows((r.frame == f) & (r.classes != dontcare))
         sim = _similarity(g_f, t_f, iou3d) if g_f.ids.size and t_f.ids.size else np.zeros(
             (g_f.ids.size, t_f.ids.size))
-        out.append(_Frame(gt=g_f, dc=gf.rows(gf.classes == dontcare), trk=t_f, sim=sim))
+        dc = gf.rows(gf.classes == dontcare)
+        in_dc = (np.any(_overlap(t_f.bbox_xyxy, dc.bbox_xyxy, union=False) > 0.5, axis=1)
+                 if dc.ids.size and t_f.ids.size else np.zeros(t_f.ids.size, bool))
+        out.append(_Frame(gt=g_f, dc=dc, trk=t_f, sim=sim, in_dontcare=in_dc))
     return out
 
 
@@ -252,10 +257,11 @@ def _sequence_counts(frames: list[_Frame], st: ScriptState, out: _Counts, *, cls
     for f_index, fr in enumerate(frames):
         track_scores = np.asarray([mean[int(i)] for i in fr.trk.ids], dtype=np.float64)
         kept = track_scores >= threshold
-        t = fr.trk.rows(kept) if fr.trk.ids.size else fr.trk
-        t_scores = track_scores[kept] if fr.trk.ids.size else track_scores
+        trk = fr.trk
+        t_ids, t_cls, t_box = trk.ids[kept], trk.classes[kept], trk.bbox_xyxy[kept]
+        t_scores = track_scores[kept]
         g = fr.gt
-        ng, nt = g.ids.size, t.ids.size
+        ng, nt = g.ids.size, t_ids.size
         n_gt += ng
         cost = 1.0 - fr.sim[:, kept] if ng and nt else np.zeros((ng, nt))
         cost = np.where(cost <= 1.0 - overlap_min, cost, MAX_COST)
@@ -273,7 +279,7 @@ def _sequence_counts(frames: list[_Frame], st: ScriptState, out: _Counts, *, cls
         overlaps = np.zeros(ng)
         for r, c in assigned:
             if cost[r, c] < MAX_COST:
-                tracker_of[r] = t.ids[c]
+                tracker_of[r] = t_ids[c]
                 valid[c] = True
                 total_cost += 1.0 - cost[r, c]
                 overlaps[r] = 1.0 - cost[r, c]
@@ -288,14 +294,13 @@ def _sequence_counts(frames: list[_Frame], st: ScriptState, out: _Counts, *, cls
             if tracker_of[r] >= 0:
                 traj[int(g.ids[r])][-1] = int(tracker_of[r])
         # ignored tracks: neighbour class, too small, or inside a DontCare region
-        sticky.update((f_index, int(i)) for i in t.ids[valid].tolist())
-        flagged = np.asarray([(f_index, int(i)) in sticky for i in t.ids.tolist()], dtype=bool)
-        height = np.abs(t.bbox_xyxy[:, 1] - t.bbox_xyxy[:, 3])
-        ignored_trk = ~flagged & ((t.classes == neighbour) | (height <= min_height))
-        if fr.dc.ids.size and nt:
-            inside = np.any(_overlap(t.bbox_xyxy, fr.dc.bbox_xyxy, union=False) > 0.5, axis=1)
-            ignored_trk |= ~flagged & inside
-        ignored_ids = set(t.ids[ignored_trk].tolist())
+        t_list = t_ids.tolist()
+        sticky.update((f_index, i) for i, v in zip(t_list, valid.tolist(), strict=True) if v)
+        flagged = np.asarray([(f_index, i) in sticky for i in t_list], dtype=bool)
+        height = np.abs(t_box[:, 1] - t_box[:, 3])
+        ignored_trk = ~flagged & ((t_cls == neighbour) | (height <= min_height)
+                                  | fr.in_dontcare[kept])
+        ignored_ids = set(t_ids[ignored_trk].tolist())
         bad_gt = ((g.occlusion > max_occlusion) | (g.truncation.astype(np.int64) > max_truncation)
                   | (g.classes == neighbour))
         ignored_fn = int(np.sum(bad_gt & (tracker_of < 0)))
