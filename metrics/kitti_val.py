@@ -321,8 +321,18 @@ def _fmt(key: str, v: float) -> str:
     return f"{v:.0f}" if key in ("IDS", "FRAG", "FP", "FN") else f"{v:.2f}"
 
 
-def markdown_table(run: SplitRun, *, published: bool = True) -> str:
+Figures = Mapping[str, Mapping[str, Mapping[str, float]]]
+"""tracker → class → figure (percent; IDS, FRAG, FP, FN counts)."""
+
+
+def _values(run: SplitRun) -> Figures:
+    return {name: {cls: f.values for cls, f in by_class.items()}
+            for name, by_class in run.figures.items()}
+
+
+def markdown_table(run: SplitRun | Figures, *, published: bool = True) -> str:
     """Trackers × classes, with AB3DMOT's published 2020 row beside each class."""
+    figures = _values(run) if isinstance(run, SplitRun) else run
     head = "| tracker | class | " + " | ".join(FIGURES) + " |"
     lines = [head, "|---|---|" + "---:|" * len(FIGURES)]
     for cls in CLASSES:
@@ -330,16 +340,19 @@ def markdown_table(run: SplitRun, *, published: bool = True) -> str:
             p = PUBLISHED_2020[cls]
             lines.append(f"| *AB3DMOT published (2020, PointRCNN)* | {cls} | "
                          + " | ".join(f"*{_fmt(k, p[k])}*" for k in FIGURES) + " |")
-        for name, by_class in run.figures.items():
+        for name, by_class in figures.items():
             if cls in by_class:
-                v = by_class[cls].values
+                v = by_class[cls]
                 lines.append(f"| {name} | {cls} | " + " | ".join(_fmt(k, v[k]) for k in FIGURES)
                              + " |")
     return "\n".join(lines) + "\n"
 
 
-def latex_table(run: SplitRun, *, published: bool = True) -> str:
+def latex_table(run: SplitRun | Figures, *, published: bool = True,
+                sequences: int | None = None) -> str:
     """The same table as a LaTeX ``table`` (booktabs)."""
+    figures = _values(run) if isinstance(run, SplitRun) else run
+    n = len(run.sequences) if isinstance(run, SplitRun) else sequences
     cols = "ll" + "r" * len(FIGURES)
     out = ["\\begin{table}[t]", "\\centering", "\\small", f"\\begin{{tabular}}{{{cols}}}",
            "\\toprule", "Tracker & Class & " + " & ".join(FIGURES) + " \\\\", "\\midrule"]
@@ -348,18 +361,50 @@ def latex_table(run: SplitRun, *, published: bool = True) -> str:
             p = PUBLISHED_2020[cls]
             out.append(f"\\textit{{AB3DMOT (published)}} & {cls} & "
                        + " & ".join(_fmt(k, p[k]) for k in FIGURES) + " \\\\")
-        for name, by_class in run.figures.items():
+        for name, by_class in figures.items():
             if cls in by_class:
-                v = by_class[cls].values
+                v = by_class[cls]
                 out.append(f"{name} & {cls} & " + " & ".join(_fmt(k, v[k]) for k in FIGURES)
                            + " \\\\")
         out.append("\\midrule")
     out[-1] = "\\bottomrule"
+    where = f" ({n} sequences)" if n is not None else ""
     out += ["\\end{tabular}",
-            f"\\caption{{KITTI tracking val ({len(run.sequences)} sequences), 3D IoU 0.25, "
+            f"\\caption{{KITTI tracking val{where}, 3D IoU 0.25, "
             "AB3DMOT's evaluation (sAMOTA/AMOTA/AMOTP over 40 recall points; MOTA, MOTP, "
             "IDS, FRAG, FP, FN at the best threshold).}", "\\end{table}"]
     return "\n".join(out).replace("_", "\\_") + "\n"
+
+
+def figures_from_long(path: str | Path) -> Figures:
+    """The figures back from a ``long.csv`` that :func:`long_rows` wrote."""
+    import csv
+
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    names = {c.lower(): c for c in CLASSES}
+    try:
+        with Path(path).open(encoding="utf-8", newline="") as fh:
+            for row in csv.DictReader(fh):
+                cls, _, key = row["metric"].partition("/")
+                if cls not in names or key not in FIGURES:
+                    continue
+                v = float(row["value"])
+                out.setdefault(row["strategy"], {}).setdefault(names[cls], {})[key] = (
+                    v if row["unit"] == "count" else 100.0 * v)
+    except (OSError, KeyError, ValueError) as err:
+        raise MetricsError(f"{path}: not a kitti-val long.csv: {err}") from err
+    return out
+
+
+def is_kitti_val_output(folder: Path) -> bool:
+    """A folder ``metrics kitti-val --out`` wrote (``report/long.csv`` of recording
+    ``kitti-val``)."""
+    long = folder / "report" / "long.csv"
+    if not long.is_file():
+        return False
+    with long.open(encoding="utf-8") as fh:
+        fh.readline()
+        return fh.readline().startswith("kitti-val,")
 
 
 def recall_figure(run: SplitRun, out_base: Path) -> list[Path]:

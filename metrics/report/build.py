@@ -350,6 +350,11 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
 def report(dirs: tuple[Path, ...], out_dir: Path, baseline: Path | None, diff: bool, seed: int,
            resamples: int, confidence: float, no_figures: bool, against: str | None) -> None:
     """Build tables, figures and report.md from saved results in DIRS."""
+    from metrics.kitti_val import is_kitti_val_output
+
+    if dirs and all(is_kitti_val_output(d) for d in dirs):
+        _kitti_val_report(dirs, out_dir)
+        return
     chosen = list(dirs)
     if diff:
         if len(chosen) != 2 or baseline is not None:
@@ -360,3 +365,26 @@ def report(dirs: tuple[Path, ...], out_dir: Path, baseline: Path | None, diff: b
                        confidence=confidence, figures=not no_figures, against=against)
     click.echo(rep.markdown_table)
     click.echo(f"report: {rep.report_md}", err=True)
+
+
+def _kitti_val_report(dirs: tuple[Path, ...], out_dir: Path) -> None:
+    """``metrics kitti-val`` folders: the trackers × classes table (Markdown, LaTeX) beside
+    AB3DMOT's published row, and their sMOTA-recall figures copied."""
+    import shutil
+
+    from metrics.kitti_val import figures_from_long, latex_table, markdown_table
+
+    figures: dict[str, Any] = {}
+    for d in dirs:
+        figures.update(figures_from_long(d / "report" / "long.csv"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md = markdown_table(figures)
+    _write(out_dir / "kitti-val.md", md)
+    _write(out_dir / "kitti-val.tex", latex_table(figures))
+    for i, d in enumerate(dirs):
+        for ext in (".png", ".pdf"):
+            src = d / "report" / f"samota-recall{ext}"
+            if src.is_file():
+                shutil.copyfile(src, out_dir / f"samota-recall-{i}{ext}")
+    click.echo(md)
+    click.echo(f"report: {out_dir / 'kitti-val.md'}", err=True)

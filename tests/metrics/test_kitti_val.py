@@ -94,3 +94,25 @@ def test_seqmap_and_missing_files_are_one_line(tmp_path: Path) -> None:
     with pytest.raises(MetricsError, match=r"label_02/0001.txt: sequence 0001's label file is "
                        "missing"):
         find_split(tmp_path, seqmap=good)
+
+
+def test_report_rebuilds_the_tables_from_long_csv(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    from replay.cli import main
+
+    rep = tmp_path / "val" / "report"
+    rep.mkdir(parents=True)
+    rows = ["recording,strategy,metric,value,unit"]
+    for cls, ref in REFERENCE_VAL.items():
+        for key, v in zip(KEYS, ref, strict=True):
+            unit = "count" if key in ("IDS", "FRAG", "FP", "FN") else "fraction"
+            rows.append(f"kitti-val,ab3dmot-2020-pointrcnn,{cls.lower()}/{key},{v},{unit}")
+    (rep / "long.csv").write_text("\n".join(rows) + "\n")
+    assert main(["report", str(tmp_path / "val"), "--out", str(tmp_path / "out")]) == 0
+    md = (tmp_path / "out" / "kitti-val.md").read_text()
+    assert md in capsys.readouterr().out
+    assert "| ab3dmot-2020-pointrcnn | Car | 93.28 | 45.43 | 77.41 | 86.24 | 78.43 | 0 | 15 | " \
+        "365 | 788 |" in md
+    assert "| *AB3DMOT published (2020, PointRCNN)* | Cyclist | *72.94* |" in md
+    tex = (tmp_path / "out" / "kitti-val.tex").read_text()
+    assert "ab3dmot-2020-pointrcnn & Pedestrian & 74.39 & 29.77" in tex.replace("\\_", "_")
