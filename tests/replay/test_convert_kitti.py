@@ -127,7 +127,7 @@ def test_points_project_inside_the_image_and_the_box(object_run: Path) -> None:
 @pytest.mark.shared
 def test_tracking_sequence_with_pointrcnn(kitti: Path, tmp_path: Path) -> None:
     root = kitti / "tracking" / "training"
-    s = kitti_to_mcap(root=root, out_path=tmp_path / "0012.mcap",
+    s = kitti_to_mcap(root=root, out_path=tmp_path / "0012.mcap", sequence="0012",
                       detections_paths=_det_files(kitti))
     assert (s.layout, s.frames, s.detections) == ("tracking", 78, 385)
     labels = read_kitti_labels(root / "label_02" / "0012.txt")
