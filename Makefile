@@ -15,7 +15,7 @@ PIP := $(BIN)/python -m pip install -q --require-hashes
 # (torch==2.13.0+cpu) is not already on the machine.
 PIP_OPTS ?=
 
-.PHONY: install install-test demo test lint lock relock bench clean fuzz driving tracking kitti-tracking wheel-check
+.PHONY: install install-test demo test lint lock relock bench clean fuzz driving tracking kitti-tracking wheel-check docs-long cli-docs
 
 # What the product needs (no test tools, no Ray): `make demo` and the CLI.
 $(STAMP): pyproject.toml $(LOCK_PRODUCT) Makefile
@@ -83,6 +83,17 @@ test: install-test
 	@start=$$(date +%s); \
 	$(MAKE) --no-print-directory lint && $(BIN)/python -m pytest -q; rc=$$?; \
 	echo "make test: $$(( $$(date +%s) - start )) s (lint and tests), exit $$rc"; exit $$rc
+
+# The docs' long blocks (```sh long, docs/docs_as_tests.md): training, compare, report, the KITTI
+# and calibration sessions, each in a scratch folder (about an hour on 2 cores). DOCS_TARGET=NAME
+# runs only the blocks marked long=NAME. `make test` runs the others.
+DOCS_TARGET ?= 1
+docs-long: install-test
+	FUSION_REPLAY_DOCS_LONG=$(DOCS_TARGET) $(BIN)/python -m pytest -q tests/docs/test_docs_blocks.py -k test_doc_block
+
+# docs/cli.md from the click app (tests/docs/test_cli_reference.py fails when it is stale).
+cli-docs: install
+	$(BIN)/python -m replay.cli_reference docs/cli.md
 
 bench: install-test
 	$(BIN)/python benchmarks/decode.py

@@ -22,14 +22,27 @@ def train() -> None:
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Model path (overrides train.out).")
 @click.option("--epochs", type=int, default=None, help="Override the number of epochs.")
-@click.option("--progress/--no-progress", default=True, help="Show the progress bar.")
-def scan_nn(config: Path, out: Path | None, epochs: int | None, progress: bool) -> None:
+@click.option("--overwrite", is_flag=True,
+              help="Replace an existing model file at train.out (--out replaces the file it "
+              "names without this flag).")
+@click.option("--progress/--no-progress", default=True,
+              help="Show the progress bar (on a terminal; a one-line status per epoch "
+              "otherwise).")
+def scan_nn(config: Path, out: Path | None, epochs: int | None, overwrite: bool,
+            progress: bool) -> None:  # fmt: skip
     """Train the per-beam scan fusion network described by CONFIG (TOML)."""
     from dataclasses import replace
+
+    from fusion.errors import FusionError
 
     spec = load_train_spec(config)
     if out is not None:
         spec = replace(spec, out=out.resolve())
+    elif spec.out.exists() and not overwrite:
+        # The example configs' train.out is a model file shipped with the project: a user who
+        # names only the config never replaces it by accident.
+        raise FusionError(f"{config}: train.out {spec.out} already exists; write the model "
+                          "elsewhere with --out PATH, or replace it with --overwrite")
     if epochs is not None:
         spec = replace(spec, overrides={**spec.overrides, "epochs": epochs})
         spec.config()

@@ -3,7 +3,8 @@
 The demo is the shipped experiment ``examples/indoor/demo.toml`` (run by :mod:`metrics.experiment`
 like any ``compare``) bound to one recording: the shipped test recording, ``--recording PATH``,
 or ``--generate`` (a fresh simulated test-layout run). The networks come from ``fusion/models/``
-(``--retrain`` trains them from the example configs first). It writes into ``--out DIR``
+(``--retrain`` trains them from the example configs into ``OUT/models/`` first, never over
+the shipped files). It writes into ``--out DIR``
 (default ``out/demo``):
 
 * ``demo.rrd`` — the experiment's combined recording: the raw topics, each strategy's products
@@ -46,7 +47,6 @@ from fusion.errors import FusionError
 from fusion.grid import GridParams, grid_image, load_map_server, write_map_server
 from fusion.indoor import (
     PROJECT_ROOT,
-    SHIPPED_MODELS,
     STRATEGIES,
     default_recording,
     load_train_spec,
@@ -339,7 +339,11 @@ def run_demo(
             raise FusionError(f"{src}: the demo needs /ground_truth/scan")
         models = Path(models_dir) if models_dir is not None else None
         if retrain:
-            _train_models(models or SHIPPED_MODELS, progress=progress)
+            # The networks trained here go beside the demo's other outputs, never over the
+            # shipped model files.
+            models = models or out / "models"
+            models.mkdir(parents=True, exist_ok=True)
+            _train_models(models, progress=progress)
         map_yaml = src.with_name(src.stem + "_map.yaml")
         config = demo_experiment(
             src, max_frames=max_frames, models_dir=models,
@@ -416,7 +420,8 @@ def run_demo(
     help="A recording with ground truth (default: the shipped test recording).",
 )
 @click.option("--generate", is_flag=True, help="Simulate a fresh test-layout recording.")
-@click.option("--retrain", is_flag=True, help="Train the networks instead of loading them.")
+@click.option("--retrain", is_flag=True, help="Train the networks (into OUT/models/) from the "
+              "example configs instead of loading the shipped ones.")
 @click.option("--max-frames", type=int, default=None, help="Only the first N scans.")
 @click.option("--no-rrd", is_flag=True, help="Skip the Rerun recording.")
 def demo(out_dir: Path, recording: Path | None, generate: bool, retrain: bool,

@@ -108,10 +108,23 @@ def _show_warning(
     click.echo(f"{WARNING_PREFIX}{one_line(str(message))}", err=True)
 
 
+GLOBAL_FLAGS = ("--debug",)
+"""The group's flags, accepted after the sub-command too (``fusion-replay info --debug X``)."""
+
+
+def hoist_global_flags(args: list[str]) -> list[str]:
+    """``args`` with every global flag (before a bare ``--``) moved in front of the
+    sub-command, where click expects it."""
+    end = args.index("--") if "--" in args else len(args)
+    flags = [a for a in args[:end] if a in GLOBAL_FLAGS]
+    rest = [a for a in args[:end] if a not in GLOBAL_FLAGS]
+    return [*dict.fromkeys(flags), *rest, *args[end:]]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
-    args = sys.argv[1:] if argv is None else argv
-    debug = "--debug" in args
+    args = hoist_global_flags(sys.argv[1:] if argv is None else list(argv))
+    debug = "--debug" in args[: args.index("--") if "--" in args else len(args)]
     progress.enable()
     previous = warnings.showwarning
     if not debug:

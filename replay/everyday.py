@@ -98,7 +98,7 @@ def _say(report: CopyReport, verb: str) -> None:
 def _copy(paths: Sequence[Path], out: Path, *, fmt: str, topics: Sequence[str] = (),
           exclude: Sequence[str] = (), start: str | None = None, end: str | None = None,
           salvage: bool = False, **options: Any) -> CopyReport:  # fmt: skip
-    from tqdm import tqdm
+    from replay.progress import long_step
 
     resolved = {p.resolve() for p in paths}
     if out.resolve() in resolved:
@@ -106,7 +106,7 @@ def _copy(paths: Sequence[Path], out: Path, *, fmt: str, topics: Sequence[str] =
     with open_recording(list(paths), salvage=salvage) as rec:
         wanted = _selection(rec, topics, exclude)
         total = sum(t.count for t in rec.topics if wanted is None or t.name in wanted)
-        with tqdm(total=total, unit="msg", leave=False, disable=None) as bar:
+        with long_step(f"convert to {fmt}", total=total, unit="msg") as bar:
             report = copy_recording(rec, out, fmt=fmt, topics=wanted,
                                     start_ns=_parse_time(start, rec), end_ns=_parse_time(end, rec),
                                     progress=bar.update, **options)  # fmt: skip

@@ -33,7 +33,7 @@ from replay import registry
 from replay.config import PipelineConfig
 from replay.errors import FusionReplayError, ReplayError
 from replay.module import Module, ModuleFrame
-from replay.progress import show_bar
+from replay.progress import long_step
 from replay.sources import Message, Recording, open_recording
 from replay.sync import Frame, Scheduler, SyncStats
 from replay.tf import TransformBuffer
@@ -356,23 +356,14 @@ class Runner:
         """Every frame to the end; returns the summary."""
         started = time.perf_counter()
         count = 0
-        bar = None
-        if show_bar(progress):
-            from tqdm import tqdm
-
-            total = self.recording.topic(self.config.stream(self.config.driver).topic).count
-            bar = tqdm(total=total, unit="frame", desc=self.config.name, leave=False,
-                       disable=None)
-        try:
+        total = self.recording.topic(self.config.stream(self.config.driver).topic).count
+        with long_step(f"run {self.config.name}", total=total, unit="frame",
+                       wanted=progress) as bar:
             for result in self.frames():
                 count += 1
-                if bar is not None:
-                    bar.update(1)
+                bar.update(1)
                 if on_frame is not None:
                     on_frame(result)
-        finally:
-            if bar is not None:
-                bar.close()
         return self.summary(count, time.perf_counter() - started)
 
     def close(self) -> None:

@@ -72,10 +72,9 @@ def view_recording(
     ``serve_web`` the data lives in this process: ``hold(uri)`` is called before the sink
     closes (the CLI waits there for Ctrl-C).
     """
-    from tqdm import tqdm
-
     from replay.clocks import DEFAULT_STAMP_TOLERANCE_S
     from replay.outputs import finish, prepare_file
+    from replay.progress import long_step
     from replay.rerun_sink import RerunSink, RerunSinkError
 
     started = time.perf_counter()
@@ -106,8 +105,7 @@ def view_recording(
             # into a file links its roots at the end, from every transform it logged.
             sink.declare_tf((e.parent, e.child) for e in recording_tf_edges(rec))
         sink.log_static_transforms(attach)
-        with tqdm(total=total, unit="msg", desc="view", leave=False, disable=not progress or None
-                  ) as bar:
+        with long_step("view", total=total, unit="msg", wanted=progress) as bar:
             try:
                 messages = rec.messages(topics=topics, start=start_ns, end=end_ns)
                 for index, msg in enumerate(messages):

@@ -10,7 +10,9 @@ from pathlib import Path
 import pytest
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-SHARED_RECORDINGS = PROJECT_ROOT.parent / "shared" / "recordings"
+SHARED_RECORDINGS = Path(os.environ.get("FUSION_REPLAY_SHARED", PROJECT_ROOT.parent / "shared")) / \
+    "recordings"
+"""``../shared/recordings`` (``FUSION_REPLAY_SHARED=DIR`` names another ``shared`` folder)."""
 SHIPPED_RECORDINGS = PROJECT_ROOT / "recordings"
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +15,34 @@ __all__ = ["calibrate"]
 @click.group(name="calibrate")
 def calibrate() -> None:
     """Extrinsic calibration of a rig with the four-hole board (MCPE, FCPE, PSE)."""
+
+
+FIT_FACTOR = 10.0
+"""A pair RMSE above this many times the pair's typical noise is a fit that failed."""
+
+
+def _check_fit(rmse_m: Mapping[str, float], kinds: Mapping[str, str], *, method: str,
+               max_rmse_m: float | None) -> None:
+    """A converged solve whose residuals the sensors' noise cannot explain (a spoilt board
+    location pulling a pair into a wrong minimum, too few constraints) is refused: one line,
+    nothing written."""
+    from fusion.calibration.errors import SolveError
+    from fusion.calibration.solver import DEFAULT_SIGMA
+
+    if max_rmse_m == 0:
+        return
+    for pair, value in rmse_m.items():
+        if max_rmse_m is not None:
+            limit = max_rmse_m
+        else:
+            names = pair.split("-")
+            sigmas = [DEFAULT_SIGMA.get(kinds.get(n, ""), 0.02) for n in names]
+            limit = FIT_FACTOR * math.sqrt(sum(s * s for s in sigmas))
+        if not value <= limit:
+            raise SolveError(method, f"the fit does not explain the detections: RMSE {pair} "
+                             f"{value:.3f} m, above {limit:.3f} m (spoilt board locations? "
+                             "--ransac-threshold-m 0.1 rejects them; --max-rmse-m sets the "
+                             "limit); nothing written")
 
 
 def _sigmas(values: tuple[str, ...]) -> dict[str, float]:
@@ -128,6 +158,10 @@ def detect(*, recording: Path, config: Path, out: Path, rrd: Path | None,
 @click.option("--max-evaluations", type=click.IntRange(min=1), default=400, show_default=True,
               help="Per least-squares solve; a solve that needs more is reported as not "
                    "converged and nothing is written.")
+@click.option("--max-rmse-m", type=click.FloatRange(min=0), default=None,
+              help="Refuse (exit 2, nothing written) a result with a sensor pair's RMSE above "
+                   "this (m) [default: 10 × the pair's typical noise, LiDAR and radar 0.02 m, "
+                   "camera and depth 0.01 m; 0: no limit].")
 @click.option("--base-frame", default=None,
               help="Also give every pose in this frame (base_link): the reference's pose in "
                    "it from --base-pose or --base-from.")
@@ -141,7 +175,8 @@ def solve(*, detections: Path | None, lidar: tuple[Path, ...], camera: tuple[Pat
           depth: tuple[Path, ...], radar: tuple[Path, ...], ignore_file: Path | None,
           method: str, reference: str, sigma: tuple[str, ...], loss: str,
           loss_scale: float | None, ransac_threshold_m: float | None, radar_fov_deg: float,
-          keep_bad_boards: bool, no_pixels: bool, max_evaluations: int, base_frame: str | None,
+          keep_bad_boards: bool, no_pixels: bool, max_evaluations: int,
+          max_rmse_m: float | None, base_frame: str | None,
           base_pose: str | None, base_from: Path | None, out_dir: Path) -> None:
     """Solve every sensor's pose in the reference from board detections (a table written by
     'calibrate detect', or CSV files given by kind) and write the calibration folder."""
@@ -184,6 +219,8 @@ def solve(*, detections: Path | None, lidar: tuple[Path, ...], camera: tuple[Pat
         locations = ransac_locations(dets, options, threshold_m=ransac_threshold_m)
     sol = solve_extrinsics(dets, options, locations)
     calib = calibration_of(sol, dets)
+    _check_fit(calib.rmse_m, {s.name: s.kind for s in dets.sensors}, method=method,
+               max_rmse_m=max_rmse_m)
     if base_frame is not None:
         if base is None and base_from is not None:
             base = reference_in_base_from_recording(base_from, base_frame, calib.reference_frame)

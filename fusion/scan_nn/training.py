@@ -15,7 +15,7 @@ from fusion.errors import ModelError
 from fusion.scan_nn.config import DERIVED, NNConfig, context_sensors
 from fusion.scan_nn.features import BeamDataset, make_features, target_from_truth
 from fusion.scan_nn.network import TrainedModel, build_model
-from replay.progress import show_bar
+from replay.progress import long_step
 
 __all__ = ["train"]
 
@@ -32,7 +32,6 @@ def train(
     The validation split is by scan: the last ``val_fraction`` of the scan indices.
     """
     import torch
-    from tqdm import tqdm
 
     config.validate()
     if len(dataset) == 0:
@@ -75,9 +74,8 @@ def train(
         loss_fn = torch.nn.MSELoss()
         history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
         best: tuple[float, dict[str, Any]] | None = None
-        bar = tqdm(range(config.epochs), desc="train scan-nn", unit="epoch",
-                   disable=not show_bar(progress))
-        for _epoch in bar:
+        bar = long_step("train scan-nn", total=config.epochs, unit="epoch", wanted=progress)
+        for _epoch in range(config.epochs):
             model.train()
             perm = torch.randperm(x_tr.shape[0], generator=gen)
             total_loss = 0.0
@@ -106,6 +104,8 @@ def train(
                 train_rmse_m=f"{math.sqrt(history['train_loss'][-1]) * scale:.3f}",
                 val_rmse_m=f"{math.sqrt(val) * scale:.3f}" if math.isfinite(val) else "-",
             )
+            bar.update(1)
+        bar.close()
         if best is not None:
             model.load_state_dict(best[1])
         model.eval()

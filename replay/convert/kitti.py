@@ -419,9 +419,10 @@ def kitti_tracking_to_mcap(*, labels_path: Path, detections_paths: Sequence[Path
               help="Object types to keep.")
 @click.option("--raw-image", is_flag=True, help="Also write /camera/image (sensor_msgs/Image).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing recording.")
-@click.option("--labels", "labels_path", default=None, hidden=True,
+@click.option("--labels", "labels_path", default=None,
               type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Earlier interface: <training>/label_02/<sequence>.txt instead of ROOT.")
+              help="A tracking label file, <training>/label_02/<sequence>.txt, in place of ROOT "
+              "and --sequence.")
 def kitti(root: Path | None, out_path: Path, frames: str | None, sequence: str | None,
           detections_paths: tuple[Path, ...], classes: tuple[str, ...], raw_image: bool,
           overwrite: bool, labels_path: Path | None) -> None:

@@ -311,8 +311,13 @@ def copy_recording(
         raise ConversionError(f"unknown output format {fmt!r} (mcap, ros1, ros2)")
     if out.exists():
         raise ConversionError(f"{out}: already exists (choose another --out)")
-    if not out.parent.is_dir():
-        raise ConversionError(f"{out}: folder {out.parent} does not exist")
+    if out.parent.exists() and not out.parent.is_dir():
+        raise ConversionError(f"{out}: {out.parent} is a file, not a folder")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConversionError(f"{out}: cannot create the folder {out.parent} "
+                              f"({err.strerror})") from None
     wanted = None if topics is None else set(topics)
     for t in sorted(wanted or ()):
         rec.topic(t)
@@ -320,6 +325,12 @@ def copy_recording(
     encodings = {c.encoding for c in channels}
     partial = out.with_name(out.name + ".partial")
     _discard(partial)
+    # A ROS2 bag names its storage file after its folder: it is written as
+    # <out>.partial/<out name>/ so the finished bag holds <out name>.db3 (or .mcap), never a
+    # ".partial" name, and the staging folder is removed once the bag is moved into place.
+    staged = partial / out.name if fmt == "ros2" else partial
+    if fmt == "ros2":
+        partial.mkdir()
     writer: _Out
     if fmt == "mcap":
         target = {"ros1": "ros1", "ros2": "cdr"}.get(mcap_profile or "")
@@ -328,7 +339,7 @@ def copy_recording(
             frozenset(kinds), "")
         writer = _McapOut(partial, profile, compression=compression or "zstd", to=mcap_profile)
     else:
-        writer = _RosbagOut(partial, ros2=fmt == "ros2", storage=storage,
+        writer = _RosbagOut(staged, ros2=fmt == "ros2", storage=storage,
                             compression=compression)  # fmt: skip
     report = CopyReport(out=out, format=fmt)
     handles: dict[tuple[str, str, str, bytes], tuple[Any, Convert]] = {}
@@ -361,5 +372,7 @@ def copy_recording(
         _discard(partial)
         raise
     report.converted = set(writer.converted)
-    os.replace(partial, out)
+    os.replace(staged, out)
+    if staged != partial:
+        _discard(partial)
     return report

@@ -71,7 +71,7 @@ import numpy as np
 import numpy.typing as npt
 
 from replay.errors import RecordingError
-from replay.progress import show_bar
+from replay.progress import long_step
 from replay.simulate.errors import SimulationError
 from replay.simulate.indoor_world import (
     FloatArray,
@@ -424,13 +424,23 @@ def _schedule(duration_s: float) -> list[tuple[int, str]]:
     return events
 
 
+def _make_folder(path: Path) -> None:
+    """Create the folder ``path`` is written into (as the other outputs do)."""
+    if path.parent.exists() and not path.parent.is_dir():
+        raise SimulationError(f"{path}: {str(path.parent)!r} is a file, not a folder")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise SimulationError(f"{path}: cannot create the folder {str(path.parent)!r} "
+                              f"({err.strerror})") from None
+
+
 def write_map(grid: OccupancyMap, prefix: str | os.PathLike[str]) -> tuple[Path, Path]:
     """Write ``PREFIX.pgm`` and ``PREFIX.yaml`` (each atomically); returns their paths."""
     base = Path(prefix)
     pgm = base.with_name(base.name + ".pgm")
     yaml = base.with_name(base.name + ".yaml")
-    if not base.parent.is_dir():
-        raise SimulationError(f"{base}: folder {str(base.parent)!r} does not exist")
+    _make_folder(base)
     for path, payload in ((pgm, grid.pgm_bytes()), (yaml, grid.yaml_text(pgm.name).encode())):
         partial = path.with_name(path.name + ".partial")
         partial.write_bytes(payload)
@@ -626,7 +636,8 @@ def simulate_indoor(
         fmt: ``mcap`` (ROS2 Humble CDR) or ``bag`` (ROS1 Noetic, lz4 chunks).
         map_out: prefix of the map_server PGM/YAML; default ``<out without suffix>_map``.
         overwrite: replace existing files.
-        progress: show a tqdm progress bar (simulated seconds) when stderr is a terminal.
+        progress: show the progress (simulated seconds): a bar on a terminal, a status line
+            every few seconds otherwise (:func:`replay.progress.long_step`).
     """
     if seed < 0:
         raise SimulationError(f"seed must be non-negative, got {seed}")
@@ -675,8 +686,7 @@ def write_run(
         raise SimulationError(f"unknown format {fmt!r} (mcap or bag)")
     out_path = Path(out)
     prefix = Path(map_out) if map_out is not None else out_path.with_name(out_path.stem + "_map")
-    if not prefix.parent.is_dir():
-        raise SimulationError(f"{prefix}: folder {str(prefix.parent)!r} does not exist")
+    _make_folder(prefix)
     grid = world.occupancy()
     writer: McapWriter | Ros1BagWriter
     try:
@@ -689,15 +699,8 @@ def write_run(
     msgs = _Msgs(writer.typestore, ros1=fmt == "bag")
     counts = dict.fromkeys(TOPICS, 0)
     last_ns = START_NS
-    from tqdm import tqdm
-
-    bar = tqdm(
-        total=round(duration_s, 1),
-        unit="sim s",
-        disable=not show_bar(progress),
-        leave=False,
-        desc=f"indoor {layout}",
-    )
+    bar = long_step(f"simulate indoor {layout}", total=round(duration_s, 1), unit="sim s",
+                    wanted=progress)
     with writer, bar:
         for topic, msgtype in TOPICS.items():
             writer.add_topic(topic, msgtype, latched=topic in LATCHED_TOPICS)

@@ -409,12 +409,14 @@ def simulate_study(
         if clash:
             raise SimulationError(f"{clash[0]}: exists (--overwrite replaces it)")
     folder.mkdir(parents=True, exist_ok=True)
-    from tqdm import tqdm
+    from replay.progress import long_step
 
     summaries: list[SimulationSummary] = []
     rows: list[dict[str, str]] = []
-    for scene, path in tqdm(list(zip(all_scenes, targets, strict=True)), unit="scene",
-                            disable=not progress, leave=False, desc=f"study {split}"):  # fmt: skip
+    bar = long_step(f"simulate study {split}", total=len(targets), unit="scene",
+                    wanted=progress)
+    for scene, path in zip(all_scenes, targets, strict=True):
+        bar.update(1)
         summaries.append(
             write_run(
                 scene.world,
@@ -448,4 +450,5 @@ def simulate_study(
     partial = folder / f"{SCENES_CSV}.partial"
     partial.write_text(text.getvalue(), encoding="utf-8")
     os.replace(partial, folder / SCENES_CSV)
+    bar.close()
     return summaries

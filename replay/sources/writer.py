@@ -86,9 +86,15 @@ def _prepare(path: str | os.PathLike[str], *, overwrite: bool) -> tuple[Path, Pa
     final = Path(path)
     partial = final.with_name(final.name + ".partial")
     if final.exists() and not overwrite:
-        raise RecordingError(final, "already exists (pass overwrite=True to replace it)")
-    if not final.parent.is_dir():
-        raise RecordingError(final, f"folder {str(final.parent)!r} does not exist")
+        raise RecordingError(final, "already exists (choose another --out, or --overwrite "
+                                    "where the command has it)")
+    if final.parent.exists() and not final.parent.is_dir():
+        raise RecordingError(final, f"{str(final.parent)!r} is a file, not a folder")
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RecordingError(final, f"cannot create the folder {str(final.parent)!r} "
+                                    f"({err.strerror})") from None
     with contextlib.suppress(FileNotFoundError):
         partial.unlink()
     return final, partial

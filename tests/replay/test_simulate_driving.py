@@ -360,8 +360,10 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
                  "--out", str(out)]) == 0
     assert "night drive, 0.5 s, seed 2" in capsys.readouterr().out
     assert main(["simulate", "driving", "--duration-s", "0.5", "--out", str(out)]) == 2
-    assert "already exists" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "already exists" in err and "--overwrite" in err and "overwrite=True" not in err
     assert main(["simulate", "driving", "--scene", "dusk", "--out", str(out)]) == 2
+    # docs/driving.md's `--out /tmp/drives/day0.mcap`: a missing folder is made (issue 28)
     assert main(["simulate", "driving", "--out", str(tmp_path / "no" / "x.mcap"),
-                 "--duration-s", "0.5"]) == 2
-    assert "does not exist" in capsys.readouterr().err
+                 "--duration-s", "0.5"]) == 0
+    assert (tmp_path / "no" / "x.mcap").is_file()

@@ -159,7 +159,12 @@ def test_errors_are_recording_errors(tmp_path: Path) -> None:
             out.add_topic("/sonar", "sensor_msgs/msg/Range")
     with pytest.raises(RecordingError, match="already exists"):
         McapWriter(path)
-    with pytest.raises(RecordingError, match="does not exist"):
-        Ros1BagWriter(tmp_path / "missing" / "out.bag")
+    with pytest.raises(RecordingError, match="--overwrite"):
+        McapWriter(path)
+    Ros1BagWriter(tmp_path / "missing" / "out.bag").close()  # the folder is made
+    assert (tmp_path / "missing" / "out.bag").is_file()
+    (tmp_path / "file").write_text("")
+    with pytest.raises(RecordingError, match="is a file, not a folder"):
+        McapWriter(tmp_path / "file" / "out.mcap")
     McapWriter(path, overwrite=True).close()
     assert path.exists()
