@@ -83,7 +83,7 @@ def test_training_never_replaces_a_model_file_it_was_not_given(
 
 def test_demo_retrain_trains_into_the_output_folder(tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    import metrics.demo as demo
+    from metrics import demo
 
     seen: list[Path] = []
 
