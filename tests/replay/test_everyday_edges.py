@@ -87,15 +87,15 @@ def test_demo_retrain_trains_into_the_output_folder(tmp_path: Path,
 
     seen: list[Path] = []
 
-    class Stop(Exception):
+    class StopError(Exception):
         pass
 
     def fake_train(models_dir: Path, *, progress: bool) -> None:
         seen.append(models_dir)
-        raise Stop
+        raise StopError
 
     monkeypatch.setattr(demo, "_train_models", fake_train)
-    with pytest.raises(Stop):
+    with pytest.raises(StopError):
         demo.run_demo(tmp_path / "out", retrain=True)
     assert seen == [tmp_path / "out" / "models"]
 
