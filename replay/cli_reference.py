@@ -108,7 +108,7 @@ def _usage(doc: CommandDoc) -> str:
 def _section(doc: CommandDoc) -> list[str]:
     cmd = doc.command
     title = " ".join(("fusion-replay", *doc.path))
-    lines = [f"## `{title}`", "", "```", _usage(doc), "```", ""]
+    lines = [f"## `{title}`", "", "```text", _usage(doc), "```", ""]
     if cmd.hidden or cmd.deprecated:
         lines += ["*Hidden from `--help`" + (", deprecated" if cmd.deprecated else "") + ".*", ""]
     for par in (cmd.help or "").replace("\b", "").strip().split("\n\n"):

@@ -36,6 +36,7 @@ from metrics.report.tables import (
     seeds_markdown,
 )
 from metrics.results import SavedResult, find_results, read_listing
+from replay.progress import long_step
 
 __all__ = ["ReportResult", "build_report", "report"]
 
@@ -196,11 +197,17 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
     files.append(_write(out_dir / "long.csv", long.write_csv(float_precision=6)))
     kw: dict[str, Any] = {"seed": seed, "resamples": resamples, "confidence": confidence}
     named = _names(dirs)
-    tables = {g.name: named(_quoting(summarise(results, scope=g.name, recordings=g.recordings,
-                                               title=g.title, baseline=base_strategy,
-                                               primary=options.primary, matrix=g is head, **kw),
-                                     refs, headline=g is head))
-              for g in groups}  # fmt: skip
+    # The tables' bootstrap dominates (tracking cells re-score every resample): a bar on a
+    # terminal, a status line every few seconds otherwise.
+    steps = 2 * len(groups) + (1 if figures else 0)
+    bar = long_step(f"report {out_dir}", total=steps, unit="table")
+    tables = {}
+    for g in groups:
+        tables[g.name] = named(_quoting(summarise(
+            results, scope=g.name, recordings=g.recordings, title=g.title,
+            baseline=base_strategy, primary=options.primary, matrix=g is head, **kw),
+            refs, headline=g is head))  # fmt: skip
+        bar.update(1)
     top = tables[head.name]
     md_head = markdown_table(top)
     md = ["# Summary", ""]
@@ -237,8 +244,10 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
     class_files: list[str] = []
     head_classes: dict[str, dict[str, Summary]] = {}
     tag_classes: dict[str, dict[str, dict[str, Summary]]] = {}
+    bar.update(sum(1 for g in groups if g.kind not in ("role", "tag")))
     for g in (x for x in groups if x.kind in ("role", "tag")):
         ct = _class_tables(results, g, refs, headline=g is head, **kw)
+        bar.update(1)
         if g is head:
             head_classes = ct
         elif g.kind == "tag" and g.role == head.role and ct:
@@ -272,6 +281,8 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
             figs += fig_maps(results, rec, fig_dir / f"maps-{rec}")
         figs += fig_scatter([r for r in results if r.recording in head.recordings],
                             fig_dir / "scatter")
+        bar.update(1)
+    bar.close()
     files += figs
     diff_md = None
     if baseline is not None:

@@ -105,7 +105,8 @@ def parse_markdown(path: str, text: str) -> tuple[list[Block], list[tuple[int, s
             if close and close["fence"][0] == fence[0] and len(close["fence"]) >= len(fence) \
                     and not close["info"].strip():  # fmt: skip
                 break
-            body.append(lines[j][indent:] if lines[j][:indent].isspace() else lines[j].lstrip())
+            line = lines[j]
+            body.append(line[indent:] if line[:indent].strip() == "" else line.lstrip())
             j += 1
         words = shlex.split(info) if info else []
         lang = words[0].lower() if words else ""

@@ -97,10 +97,11 @@ def _tokens(line: str) -> list[str]:
 
 
 def _check(tokens: list[str]) -> str | None:
-    """Why the command line is wrong, or None."""
-    cmd: click.Command = cli
+    """Why the command line is wrong, or None. A synopsis's ``a|b`` alternatives must each
+    exist; a flag after them must belong to one of them."""
+    cmds: list[tuple[click.Command, click.Context]] = [
+        (cli, click.Context(cli, info_name="fusion-replay"))]
     path = ["fusion-replay"]
-    ctx = click.Context(cli, info_name="fusion-replay")
     for raw in tokens:
         tok = raw.strip("[]()")
         if tok == "--":
@@ -109,18 +110,25 @@ def _check(tokens: list[str]) -> str | None:
             continue  # a placeholder (COMMAND, PATH, $K, <file>)
         if tok.startswith("-") and len(tok) > 1 and not re.match(r"^-\d", tok):
             flag = tok.split("=", 1)[0].split("|", 1)[0]
-            if flag not in option_names(cmd) | set(GLOBAL_FLAGS) | {"-h", "--help"}:
+            known = set(GLOBAL_FLAGS) | {"-h", "--help"}
+            for cmd, _ctx in cmds:
+                known |= option_names(cmd)
+            if flag not in known:
                 return f"{' '.join(path)}: no option {flag}"
             continue
-        if isinstance(cmd, click.Group):
-            names = tok.split("|")  # a synopsis's alternatives: each must exist
-            subs = [cmd.get_command(ctx, name) for name in names]
-            if any(s is None for s in subs):
-                return f"{' '.join(path)}: no command {tok!r}"
-            sub = subs[0]
-            assert sub is not None
-            cmd, ctx = sub, click.Context(sub, info_name=names[0], parent=ctx)
-            path.append(names[0])
+        groups = [(c, x) for c, x in cmds if isinstance(c, click.Group)]
+        if not groups:
+            continue  # an argument
+        names = tok.split("|")
+        nxt: list[tuple[click.Command, click.Context]] = []
+        for name in names:
+            group, ctx = groups[0]
+            sub = group.get_command(ctx, name)
+            if sub is None:
+                return f"{' '.join(path)}: no command {name!r}"
+            nxt.append((sub, click.Context(sub, info_name=name, parent=ctx)))
+        cmds = nxt
+        path.append(tok)
     return None
 
 

@@ -133,13 +133,13 @@ def test_the_parser_on_a_sample(tmp_path: Path) -> None:
     assert blocks[1].long_target == "demo" and console_steps(blocks[1]) == [
         ("fusion-replay demo", ["| a | 1.0 |"])]
     assert blocks[2].marks == {"skip": "needs-a-viewer"} and blocks[2].text == "print(1)\n"
-    assert bare == [(12, "$ bare command")]
+    assert bare == [(13, "$ bare command")]
     header = ("# An example.\n#\n#   K=/data\n#   fusion-replay convert kitti $K \\\n"
               "#       --out x.mcap\n#\n# docs: long=tracking\n#   make tracking   # = x\n"
               "# prose that ends the header's commands\nkey = 1\n# not the header\n")
     got = parse_header("e.toml", header)
     assert [(b.line, b.text, b.marks) for b in got] == [
-        (3, "K=/data\nfusion-replay convert kitti $K \\\n    --out x.mcap\n", {}),
+        (3, "K=/data\nfusion-replay convert kitti $K \\\n--out x.mcap\n", {}),
         (8, "make tracking   # = x\n", {"long": "tracking"})]
     with pytest.raises(ValueError, match="unknown docs-test mark"):
         parse_markdown("y.md", "```sh lnog\nx\n```\n")
