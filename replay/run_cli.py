@@ -166,6 +166,9 @@ def run_pipeline_cli(
     artefacts: ArtefactCollector | None = None
     try:
         start_ns, end_ns = parse_time(start, recording), parse_time(end, recording)
+        from replay.tf_links import check_attach
+
+        check_attach(recording, attach)  # a frame name's typo before any output exists
         if out is not None:
             prepare_dir(out)
         if rrd is not None or spawn or connect_url or serve_web:

@@ -19,7 +19,9 @@ from replay.tf import StaticTransform, normalize_frame
 __all__ = [
     "TF_TYPES",
     "TfEdge",
+    "check_attach",
     "parse_attach",
+    "recording_frames",
     "recording_tf_edges",
     "tf_topics_of",
     "unlinked_frames",
@@ -70,6 +72,37 @@ def parse_attach(items: Iterable[str]) -> list[StaticTransform]:
         out.append(StaticTransform(parent=parent, child=frame, translation_m=(0.0, 0.0, 0.0),
                                    rotation_xyzw=(0.0, 0.0, 0.0, 1.0)))  # fmt: skip
     return out
+
+
+def recording_frames(rec: Recording) -> set[str]:
+    """The frames ``rec`` names: every TF frame and the header frame of each topic's first
+    message (one message a topic: cheap next to a whole read)."""
+    frames = {f for e in recording_tf_edges(rec) for f in (e.parent, e.child)}
+    for topic in rec.topics:
+        if topic.msgtype in TF_TYPES or not topic.count:
+            continue
+        for msg in rec.messages(topics=[topic.name]):
+            header = getattr(msg.data, "header", None)
+            frame = normalize_frame(str(getattr(header, "frame_id", "") or ""))
+            if frame:
+                frames.add(frame)
+            break
+    return frames
+
+
+def check_attach(rec: Recording, attach: Iterable[StaticTransform]) -> None:
+    """Every ``--attach FRAME=PARENT`` names frames of ``rec``: checked before any work, so a
+    typo is one line, not a recording with the frame still at the origin."""
+    wanted = list(attach)
+    if not wanted:
+        return
+    frames = recording_frames(rec)
+    for t in wanted:
+        for frame in (t.child, t.parent):
+            if frame not in frames:
+                shown = ", ".join(sorted(frames)[:12]) + (" …" if len(frames) > 12 else "")
+                raise ReplayError(f"--attach {t.child}={t.parent}: the recording has no frame "
+                                  f"{frame!r} (frames: {shown or 'none'})")
 
 
 def _root(frame: str, parents: Mapping[str, str]) -> str:

@@ -12,7 +12,7 @@ from replay.errors import RecordingError
 from replay.rerun_ids import application_id
 from replay.sources import Recording
 from replay.tf import StaticTransform
-from replay.tf_links import recording_tf_edges
+from replay.tf_links import check_attach, recording_tf_edges
 
 __all__ = ["not_shown_line", "view_recording", "wait_for_ctrl_c"]
 
@@ -82,6 +82,7 @@ def view_recording(
     skipped: Counter[str] = Counter()
     unloggable: Counter[str] = Counter()
     selected = [rec.topic(t) for t in topics] if topics else list(rec.topics)
+    check_attach(rec, attach)
     total = sum(t.count for t in selected)
     tolerance = DEFAULT_STAMP_TOLERANCE_S if stamp_tolerance_s is None else stamp_tolerance_s
     report = clock_report(sample_clocks(rec, topics=[t.name for t in selected]),

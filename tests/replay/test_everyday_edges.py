@@ -116,3 +116,15 @@ def test_a_fit_the_noise_cannot_explain_writes_nothing(shared_dir: Path, tmp_pat
     assert (out / "calibration.json").is_file()
     shutil.rmtree(out)
     assert main([*args, "--max-rmse-m", "0", "--out", str(out)]) == 0  # the limit turned off
+
+
+@pytest.mark.parametrize("command", ["view", "run"])
+def test_attach_names_are_checked_before_work(command: str, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    rrd = tmp_path / "x.rrd"
+    target = str(SHIPPED) if command == "view" else str(
+        SHIPPED.parents[1] / "examples" / "pipelines" / "scan_clip.toml")
+    assert main([command, target, "--attach", "base_scna=base_link", "--rrd", str(rrd)]) == 2
+    err = capsys.readouterr().err
+    assert "no frame 'base_scna'" in err and "base_scan" in err and len(err.splitlines()) == 1
+    assert not list(tmp_path.iterdir())  # nothing written
