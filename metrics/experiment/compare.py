@@ -317,3 +317,6 @@ def compare(experiment: Path, out_dir: Path, jobs: int, executor: str, ray_addre
                                confidence=config.confidence)
             click.echo(rep.markdown_table)
             say(f"report: {rep.report_md}")
+        else:
+            say(f"results: {out_dir}/ (no report: `fusion-replay report {out_dir} --out DIR` "
+                "builds it)")

@@ -36,6 +36,7 @@ COPIED = ("recordings", "examples", "benchmarks")
 HEADER_SUFFIXES = (".toml", ".py", ".sh")
 COMMAND_START = re.compile(r"^(fusion-replay|make|sed|python|\.venv/bin/|examples/|[A-Z_]+=)")
 DEFAULT_TIMEOUT_S = 300.0
+LONG_TIMEOUT_S = 3600.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

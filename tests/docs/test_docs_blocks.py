@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from docs_blocks import (
     DEFAULT_TIMEOUT_S,
+    LONG_TIMEOUT_S,
     PROJECT_ROOT,
     SHARED_ROOT,
     Block,
@@ -71,7 +72,8 @@ def test_doc_block(block: Block, tmp_path: Path) -> None:
             pytest.fail(f"{SHARED_ROOT} is required in CI but absent")
         pytest.skip(f"{SHARED_ROOT} is absent")
     work = scratch_folder(tmp_path)
-    timeout_s = float(block.marks.get("timeout") or DEFAULT_TIMEOUT_S)
+    timeout_s = float(block.marks.get("timeout") or
+                      (LONG_TIMEOUT_S if block.long_target else DEFAULT_TIMEOUT_S))
     if block.lang == "python":
         out = run_python(block.text, work, timeout_s=timeout_s)
         assert out.returncode == 0, f"{block.id}: the Python block failed:\n{out.output}"

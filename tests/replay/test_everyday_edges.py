@@ -128,3 +128,13 @@ def test_attach_names_are_checked_before_work(command: str, tmp_path: Path,
     err = capsys.readouterr().err
     assert "no frame 'base_scna'" in err and "base_scan" in err and len(err.splitlines()) == 1
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_no_bar_in_a_redirected_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """docs/speed.md: a bar only on a terminal (the study simulator wrote one into files)."""
+    out = tmp_path / "study"
+    assert main(["simulate", "indoor", "--protocol", "study", "--layout", "test", "--rooms", "1",
+                 "--scenes", "1", "--duration-s", "0.5", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "\r" not in captured.err and "\r" not in captured.out
+    assert captured.out.strip().startswith(f"{out}: 1 study test scenes")
