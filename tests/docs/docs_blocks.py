@@ -244,6 +244,25 @@ def scratch_folder(base: Path) -> Path:
     return work
 
 
+UNWATCHED = {".git", ".venv", "__pycache__", ".pytest_cache", ".mypy_cache", ".ruff_cache",
+             ".hypothesis"}
+
+
+def checkout_snapshot(root: Path = PROJECT_ROOT) -> dict[str, tuple[int, int]]:
+    """Every file of the checkout (caches and the environment aside): path → (size, mtime)."""
+    found: dict[str, tuple[int, int]] = {}
+    for folder, dirs, files in os.walk(root):
+        dirs[:] = [d for d in dirs if d not in UNWATCHED]
+        for name in files:
+            path = Path(folder) / name
+            try:
+                st = path.lstat()
+            except OSError:
+                continue
+            found[path.relative_to(root).as_posix()] = (st.st_size, st.st_mtime_ns)
+    return found
+
+
 def environment() -> dict[str, str]:
     env = dict(os.environ)
     env["PATH"] = f"{PROJECT_ROOT / '.venv' / 'bin'}{os.pathsep}{env.get('PATH', '')}"

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import re
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -22,6 +21,7 @@ from docs_blocks import (
     SHARED_ROOT,
     Block,
     all_blocks,
+    checkout_snapshot,
     commands,
     console_steps,
     doc_files,
@@ -34,6 +34,8 @@ from docs_blocks import (
 )
 
 BLOCKS = all_blocks()
+BEFORE = checkout_snapshot()
+"""The checkout's files (size, mtime) when this module is collected, before any block runs."""
 LONG = os.environ.get("FUSION_REPLAY_DOCS_LONG", "")
 """``1`` (or a make target's name): run the ``long`` blocks (of that target) instead."""
 
@@ -113,13 +115,11 @@ def test_bare_blocks_do_not_hide_commands() -> None:
 
 
 def test_the_docs_leave_the_checkout_alone() -> None:
-    """Blocks run in scratch folders: the checkout's tracked files and untracked, unignored
-    files are what they were (this runs after the blocks, in file order)."""
-    if not (PROJECT_ROOT / ".git").exists():
-        pytest.skip("not a git checkout")
-    status = subprocess.run(["git", "status", "--porcelain"], cwd=PROJECT_ROOT, text=True,
-                            capture_output=True, check=False).stdout  # fmt: skip
-    assert "fusion/models/" not in status and "recordings/" not in status, status
+    """Blocks run in scratch folders: no file of the checkout appeared, vanished or changed
+    while they ran (this runs after the blocks, in file order)."""
+    after = checkout_snapshot()
+    changed = sorted(p for p in set(BEFORE) | set(after) if BEFORE.get(p) != after.get(p))
+    assert not changed, f"the doc blocks wrote into the checkout: {changed[:20]}"
 
 
 def test_the_parser_on_a_sample(tmp_path: Path) -> None:
