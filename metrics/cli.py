@@ -187,13 +187,15 @@ def _render(
     help="With --recording: pair prediction and ground-truth stamps this close.",
 )  # fmt: skip
 @click.option(
-    "--format", "fmt", type=click.Choice(["mot", "kitti"]), default="mot", show_default=True
+    "--format", "fmt", type=click.Choice(["mot", "kitti"]), default="mot", show_default=True,
+    help="MOTChallenge (frame, id, box, …) or KITTI tracking files.",
 )
 @click.option(
     "--similarity",
     type=click.Choice(["iou2d", "iou3d", "bev", "center"]),
     default="iou2d",
     show_default=True,
+    help="Image-box IoU, 3D-box IoU, bird's-eye-view IoU or centre distance (--threshold).",
 )
 @click.option(
     "--threshold", type=float, default=None,
@@ -291,7 +293,7 @@ def track(
 )  # fmt: skip
 @click.option(
     "--similarity", type=click.Choice(["iou2d", "iou3d", "bev", "center"]), default="iou2d",
-    show_default=True,
+    show_default=True, help="As for 'track': how a detection and a true box are compared.",
 )  # fmt: skip
 @click.option("--threshold", type=float, default=None, help="As for 'track'.")
 @click.option("--class-agnostic", is_flag=True, help="Match across classes.")
@@ -395,7 +397,8 @@ def _traj_text(report: Any, gt: str, pred: str) -> str:
 )  # fmt: skip
 @click.option("--gt-topic", default=None, help="Topic of the reference recording.")
 @click.option("--pred-topic", default=None, help="Topic of the estimate recording.")
-@click.option("--metric", type=click.Choice(["ape", "rpe"]), default="ape", show_default=True)
+@click.option("--metric", type=click.Choice(["ape", "rpe"]), default="ape", show_default=True,
+              help="Absolute pose error (evo_ape) or relative pose error (evo_rpe).")
 @click.option(
     "--pose-relation", default="trans_part", show_default=True,
     type=click.Choice(list(_RELATION_TEXT)), help="What of the error pose is measured (evo -r).",
@@ -493,6 +496,7 @@ def _traj_plots(report: Any, plot_dir: str) -> None:
     plot_trajectories(e.reference, {name: e.estimate}, path=out / "trajectories.png")
     plot_error_along_path(e, path=out / "error_path.png")
     plot_error_over_time({name: e}, path=out / "error_time.png")
+    click.echo(f"wrote {out}/ (trajectories.png, error_path.png, error_time.png)", err=True)
 
 
 @metrics.command("calibration")

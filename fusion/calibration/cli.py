@@ -134,7 +134,9 @@ def detect(*, recording: Path, config: Path, out: Path, rrd: Path | None,
 @click.option("--ignore", "ignore_file", type=click.Path(dir_okay=False, path_type=Path),
               help="Domhof et al.'s ignored_measurements.yaml (sensor: [column, …]).")
 @click.option("--method", type=click.Choice(["mcpe", "fcpe", "pse", "pse-known"]),
-              default="pse", show_default=True)
+              default="pse", show_default=True,
+              help="Domhof et al.'s solvers: pairwise (MCPE), fully connected (FCPE), joint pose "
+                   "and structure with estimated (pse) or given (pse-known, --sigma) noise.")
 @click.option("--reference", default="lidar1", show_default=True,
               help="The sensor every pose is given in.")
 @click.option("--sigma", multiple=True, metavar="NAME=STD",
@@ -289,7 +291,8 @@ def check(*, recording: Path, calib: Path, config: Path | None, rrd: Path | None
 @click.argument("source", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--topic", default=None, help="The image topic when SOURCE is a recording.")
 @click.option("--pattern", type=click.Choice(["checkerboard", "circles", "acircles"]),
-              default="checkerboard", show_default=True)
+              default="checkerboard", show_default=True,
+              help="The target: a checkerboard, a symmetric or an asymmetric circle grid.")
 @click.option("--cols", type=click.IntRange(min=2), default=9, show_default=True,
               help="Inner corners (or circles) per row.")
 @click.option("--rows", type=click.IntRange(min=2), default=6, show_default=True,
@@ -298,7 +301,8 @@ def check(*, recording: Path, calib: Path, config: Path | None, rrd: Path | None
               help="Square size (circle spacing) in metres.")
 @click.option("--radial", type=click.IntRange(2, 3), default=2, show_default=True,
               help="Radial distortion coefficients to fit (2: k3 = 0).")
-@click.option("--camera-name", default="camera", show_default=True)
+@click.option("--camera-name", default="camera", show_default=True,
+              help="camera_name in the CameraInfo YAML.")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="CameraInfo YAML to write.")
 def intrinsics(*, source: tuple[Path, ...], topic: str | None, pattern: str, cols: int,

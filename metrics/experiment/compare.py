@@ -285,7 +285,8 @@ def _product_path(key: str, job: Job) -> str:
               required=True, help="Output folder (results cache, .rrd files, report).")
 @click.option("--jobs", "-j", type=int, default=1, show_default=True,
               help="(recording, strategy) pairs run at once (local processes or Ray tasks).")
-@click.option("--executor", type=click.Choice(EXECUTORS), default="local", show_default=True)
+@click.option("--executor", type=click.Choice(EXECUTORS), default="local", show_default=True,
+              help="Where the strategies run: local processes (--jobs) or a Ray cluster.")
 @click.option("--ray-address", default=None, help="Ray cluster address (default: local Ray).")
 @click.option("--force", is_flag=True, help="Recompute cached results.")
 @click.option("--max-frames", type=int, default=None,

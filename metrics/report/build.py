@@ -352,8 +352,10 @@ def build_report(dirs: Sequence[Path], out_dir: Path, *, baseline: Path | None =
 @click.option("--diff", is_flag=True,
               help="With two DIRs: the first is the baseline of the second.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Bootstrap seed.")
-@click.option("--resamples", type=int, default=1000, show_default=True)
-@click.option("--confidence", type=float, default=0.95, show_default=True)
+@click.option("--resamples", type=int, default=1000, show_default=True,
+              help="Bootstrap resamples of every interval (tracking cells re-score each one).")
+@click.option("--confidence", type=float, default=0.95, show_default=True,
+              help="Confidence level of the intervals.")
 @click.option("--no-figures", is_flag=True, help="Tables only.")
 @click.option("--against", default=None, metavar="STRATEGY",
               help="Compare every strategy with this one (default: the experiment's "

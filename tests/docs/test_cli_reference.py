@@ -41,6 +41,20 @@ def test_every_command_and_flag_is_in_the_reference() -> None:
             assert f"`{flag}`" in body, f"{title} {flag}: not in docs/cli.md"
 
 
+def test_every_command_and_option_says_what_it_does() -> None:
+    missing = []
+    for doc in iter_commands():
+        title = " ".join(("fusion-replay", *doc.path))
+        if doc.path and not (doc.command.help or "").strip():
+            missing.append(title)
+        ctx = click.Context(doc.command, info_name=title)
+        for p in doc.command.get_params(ctx):
+            silent = not (getattr(p, "help", None) or "").strip()
+            if isinstance(p, click.Option) and "--help" not in p.opts and silent:
+                missing.append(f"{title} {p.opts[0]}")
+    assert not missing, "commands and options without help text: " + ", ".join(missing)
+
+
 def test_the_issues_flags_are_documented() -> None:
     """The flags issue 28 found used in the docs but listed nowhere."""
     text = REFERENCE.read_text(encoding="utf-8")
