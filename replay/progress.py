@@ -11,6 +11,7 @@ bars. Long scans of damaged or unindexed files use :func:`bytes_bar` (files abov
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -21,8 +22,16 @@ __all__ = ["MIN_BYTES", "STATUS_EVERY_S", "Progress", "bytes_bar", "enable", "lo
            "show_bar"]
 
 MIN_BYTES = 64 << 20
-STATUS_EVERY_S = 10.0
-"""Seconds between two status lines when stderr is not a terminal."""
+def _status_every_s() -> float:
+    try:
+        return float(os.environ.get("FUSION_REPLAY_STATUS_S", "10"))
+    except ValueError:
+        return 10.0
+
+
+STATUS_EVERY_S = _status_every_s()
+"""Seconds between two status lines when stderr is not a terminal (``FUSION_REPLAY_STATUS_S``;
+the test suite sets it out of reach, so a slow machine does not change what a test reads)."""
 _enabled = False
 
 

@@ -9,6 +9,10 @@ from pathlib import Path
 
 import pytest
 
+# Status lines of long steps come every 10 s when stderr is not a terminal: how many a test sees
+# would depend on the machine's load (tests/replay/test_everyday_edges.py checks them directly).
+os.environ.setdefault("FUSION_REPLAY_STATUS_S", "1e9")
+
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 SHARED_RECORDINGS = Path(os.environ.get("FUSION_REPLAY_SHARED", PROJECT_ROOT.parent / "shared")) / \
     "recordings"

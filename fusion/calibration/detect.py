@@ -101,11 +101,16 @@ def detect_recording(recording: str | os.PathLike[str], config: str | os.PathLik
     found: list[BoardDetection] = []
     frames = 0
     try:
+        from replay.progress import long_step
+
         with Runner(cfg, sink=sink) as runner:
-            for result in runner.frames():
-                frames += 1
-                found.extend(p for p in result.products.values()
-                             if isinstance(p, BoardDetection))
+            total = runner.recording.topic(cfg.stream(cfg.driver).topic).count
+            with long_step(f"calibrate detect {rec.name}", total=total, unit="frame") as bar:
+                for result in runner.frames():
+                    frames += 1
+                    bar.update(1)
+                    found.extend(p for p in result.products.values()
+                                 if isinstance(p, BoardDetection))
         if sink is not None and partial is not None and rrd is not None:
             sink.send_blueprint()
             sink.close()

@@ -296,7 +296,11 @@ def _write(out: McapWriter, items: Sequence[_Frame], *, layout: Layout, classes:
         xyz, q = _camera_pose_in_lidar(items[0].calib)
         edges.append((dt.LIDAR_FRAME, dt.CAMERA_FRAME, tuple(xyz), tuple(q)))
     out.write(dt.TF_STATIC, start_ns, dt.tf_message(store, start_ns, edges))
+    from replay.progress import long_step
+
+    bar = long_step("convert kitti", total=len(items), unit="frame")
     for k, f in enumerate(items):
+        bar.update(1)
         stamp = start_ns + k * FRAME_PERIOD_NS
         if not static_calib:
             xyz, q = _camera_pose_in_lidar(f.calib)
@@ -343,6 +347,7 @@ def _write(out: McapWriter, items: Sequence[_Frame], *, layout: Layout, classes:
             det = _wanted(f.detections, classes) if f.detections is not None else None
             _write_detections(out, stamp, det, f.calib)
             counts["det"] += 0 if det is None else int(det.frame.size)
+    bar.close()
 
 
 def _write_detections(out: McapWriter, stamp: int, det: KittiLabels | None,

@@ -174,12 +174,17 @@ class _Drive:
         tf = _Template(store.serialize_cdr(dt.tf_message(store, START_NS, [
             (dt.ODOM_FRAME, dt.BASE_FRAME, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))]),
             dt.TOPICS[dt.TF]), stamp_at=8, tail_doubles=7)
-        for k in range(self.world.tick_s.size):
-            stamp = _stamp(k)
-            ego = self.world.ego_xy[k]
-            self._put(out, dt.TF, stamp, tf.at(stamp, ego[0], ego[1], 0.0, 0.0, 0.0, 0.0, 1.0))
-            self._put(out, dt.CAMERA_INFO, stamp, info.at(stamp))
-            self._tick(out, store, k, stamp)
+        from replay.progress import long_step
+
+        with long_step("simulate driving", total=self.world.tick_s.size, unit="tick") as bar:
+            for k in range(self.world.tick_s.size):
+                stamp = _stamp(k)
+                ego = self.world.ego_xy[k]
+                self._put(out, dt.TF, stamp,
+                          tf.at(stamp, ego[0], ego[1], 0.0, 0.0, 0.0, 0.0, 1.0))
+                self._put(out, dt.CAMERA_INFO, stamp, info.at(stamp))
+                self._tick(out, store, k, stamp)
+                bar.update(1)
 
     def _put(self, out: Any, topic: str, stamp: int, data: bytes) -> None:
         out.write_raw(topic, stamp, data)

@@ -293,7 +293,12 @@ def simulate_rig(*, out: str | os.PathLike[str], seed: int = 0, locations: int =
                     msgs.image(t_ns, world.nominal[cam].frame_id, img))
         run0 = START_NS + 1_000_000_000
         duration = locations * (still_s + move_s) - move_s
-        for t_s, kind in _events(duration):
+        from replay.progress import long_step
+
+        events = list(_events(duration))
+        bar = long_step("simulate rig", total=len(events), unit="tick")
+        for t_s, kind in events:
+            bar.update(1)
             t_ns = run0 + round(t_s * 1e9)
             board, index = _board_at(world, t_s, still_s, move_s)
             if kind == "lidar":
@@ -308,6 +313,7 @@ def simulate_rig(*, out: str | os.PathLike[str], seed: int = 0, locations: int =
                     put(f"/{cam}/image_raw", t_ns,
                         msgs.image(t_ns, frame, render_image(world, cam, board, rng)))
                     put(f"/{cam}/camera_info", t_ns, msgs.camera_info(t_ns, frame, world.camera))
+        bar.close()
     seen = {"lidar": [i for i in range(locations) if world.lidar_sees(i)],
             "depth": [i for i in range(locations) if world.depth_sees(i)]}
     for cam in CAMERAS:
