@@ -132,7 +132,7 @@ def _section(doc: CommandDoc) -> list[str]:
             help_text = _cell(o.help or "")
             if o.required:
                 help_text = f"**required.** {help_text}"
-            if o.multiple:
+            if o.multiple and "repeatable" not in help_text:
                 help_text += " (repeatable)"
             if o.hidden:
                 help_text += " (hidden from --help)"

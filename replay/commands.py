@@ -338,8 +338,8 @@ def _view(paths: Sequence[Path], *, rrd: Path | None, spawn: bool, connect_url: 
 @click.option("--start", default=None, help="Start: seconds from the beginning, or @UNIX_SECONDS.")
 @click.option("--end", default=None, help="End: seconds from the beginning, or @UNIX_SECONDS.")
 @click.option("--step", is_flag=True,
-              help="Step frame by frame: Enter/→ next, ← back, a number jumps to that frame, "
-              "'s SECONDS' seeks, q quits.")
+              help="Step frame by frame, one command a line (each ended by Enter): Enter or n "
+              "next, b back, a number jumps to that frame, 's SECONDS' seeks, q quits.")
 @click.option("--scans-mcap", is_flag=True,
               help="With --out: also write every Scan product (fused scans) to products.mcap.")
 @_timeline_options
