@@ -345,7 +345,8 @@ def align(
         return estimate.transformed(sim3), sim3
     n = estimate.num_poses if n_to_align == -1 else n_to_align
     if not 1 <= n <= estimate.num_poses:
-        raise MetricsError(f"n_to_align={n_to_align} for {estimate.num_poses} poses")
+        raise MetricsError(f"--n-to-align {n_to_align}: the estimate has {estimate.num_poses} "
+                           "poses (give 1 to that many, or -1 for all)")
     r, t, c = umeyama(
         estimate.positions_m[:n], reference.positions_m[:n], with_scale=method != "se3"
     )
