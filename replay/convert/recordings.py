@@ -339,8 +339,12 @@ def copy_recording(
             frozenset(kinds), "")
         writer = _McapOut(partial, profile, compression=compression or "zstd", to=mcap_profile)
     else:
-        writer = _RosbagOut(staged, ros2=fmt == "ros2", storage=storage,
-                            compression=compression)  # fmt: skip
+        try:
+            writer = _RosbagOut(staged, ros2=fmt == "ros2", storage=storage,
+                                compression=compression)  # fmt: skip
+        except BaseException:
+            _discard(partial)  # no staging folder left behind
+            raise
     report = CopyReport(out=out, format=fmt)
     handles: dict[tuple[str, str, str, bytes], tuple[Any, Convert]] = {}
     try:
