@@ -31,7 +31,7 @@ SHARED_ROOT = Path(os.environ.get("FUSION_REPLAY_SHARED", PROJECT_ROOT.parent / 
 LANGUAGES = {"sh": "sh", "bash": "sh", "shell": "sh", "console": "console", "python": "python",
              "py": "python"}  # fmt: skip
 MARKS = ("long", "skip", "tol", "timeout")
-COPIED = ("recordings", "examples", "benchmarks")
+COPIED = ("recordings", "examples", "benchmarks", "fusion/models")
 """What each block's scratch folder gets a copy of (commands name them relative to the root)."""
 HEADER_SUFFIXES = (".toml", ".py", ".sh")
 COMMAND_START = re.compile(r"^(fusion-replay|make|sed|python|\.venv/bin/|examples/|[A-Z_]+=)")
