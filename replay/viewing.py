@@ -16,7 +16,7 @@ from replay.errors import RecordingError
 from replay.rerun_ids import application_id
 from replay.sources import Message, Recording, TopicInfo
 from replay.tf import StaticTransform
-from replay.tf_links import recording_tf_edges
+from replay.tf_links import check_attach, recording_tf_edges
 
 if TYPE_CHECKING:
     from replay.rerun_sink import RerunSink
@@ -85,10 +85,9 @@ def view_recording(
     ``serve_web`` the data lives in this process: ``hold(uri)`` is called before the sink
     closes (the CLI waits there for Ctrl-C).
     """
-    from tqdm import tqdm
-
     from replay.clocks import DEFAULT_STAMP_TOLERANCE_S
     from replay.outputs import finish, prepare_file
+    from replay.progress import long_step
     from replay.rerun_sink import RerunSink, RerunSinkError
 
     started = time.perf_counter()
@@ -96,6 +95,7 @@ def view_recording(
     skipped: Counter[str] = Counter()
     unloggable: Counter[str] = Counter()
     selected = [rec.topic(t) for t in topics] if topics else list(rec.topics)
+    check_attach(rec, attach)
     total = sum(t.count for t in selected)
     tolerance = DEFAULT_STAMP_TOLERANCE_S if stamp_tolerance_s is None else stamp_tolerance_s
     report = clock_report(sample_clocks(rec, topics=[t.name for t in selected]),
@@ -120,8 +120,7 @@ def view_recording(
             # into a file links its roots at the end, from every transform it logged.
             sink.declare_tf((e.parent, e.child) for e in recording_tf_edges(rec))
         sink.log_static_transforms(attach)
-        with tqdm(total=total, unit="msg", desc="view", leave=False, disable=not progress or None
-                  ) as bar:
+        with long_step("view", total=total, unit="msg", wanted=progress) as bar:
             try:
                 by_columns, ranks = _columnar_topics(rec, sink, selected, start_ns, end_ns,
                                                      enabled=columnar_ok)

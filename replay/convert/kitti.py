@@ -359,7 +359,11 @@ def _write(out: McapWriter, items: Sequence[_Frame], *, layout: Layout, classes:
         xyz, q = _camera_pose_in_lidar(items[0].calib)
         edges.append((dt.LIDAR_FRAME, dt.CAMERA_FRAME, tuple(xyz), tuple(q)))
     out.write(dt.TF_STATIC, start_ns, dt.tf_message(store, start_ns, edges))
+    from replay.progress import long_step
+
+    bar = long_step("convert kitti", total=len(items), unit="frame")
     for k, f in enumerate(items):
+        bar.update(1)
         stamp = start_ns + k * FRAME_PERIOD_NS
         if not static_calib:
             xyz, q = _camera_pose_in_lidar(f.calib)
@@ -409,6 +413,7 @@ def _write(out: McapWriter, items: Sequence[_Frame], *, layout: Layout, classes:
         if has_camera:
             _write_camera(out, stamp, f.camera)
             counts["det"] += 0 if f.camera is None else int(f.camera.frame.size)
+    bar.close()
 
 
 def _write_camera(out: McapWriter, stamp: int, cam: CameraDetections | None) -> None:
@@ -581,9 +586,10 @@ def kitti_split_to_mcaps(*, root: Path, out_dir: Path, sequences: Sequence[str],
               help="Object types to keep.")
 @click.option("--raw-image", is_flag=True, help="Also write /camera/image (sensor_msgs/Image).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing recording.")
-@click.option("--labels", "labels_path", default=None, hidden=True,
+@click.option("--labels", "labels_path", default=None,
               type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Earlier interface: <training>/label_02/<sequence>.txt instead of ROOT.")
+              help="A tracking label file, <training>/label_02/<sequence>.txt, in place of ROOT "
+              "and --sequence.")
 def kitti(root: Path | None, out_path: Path, frames: str | None, sequences: tuple[str, ...],
           seqmap: Path | None, detections_dir: Path | None, detector: str,
           camera_dir: Path | None, detections_paths: tuple[Path, ...], classes: tuple[str, ...],
