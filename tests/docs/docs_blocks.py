@@ -148,7 +148,7 @@ def parse_header(path: str, text: str) -> list[Block]:
         directive = re.match(r"^#\s*docs:\s*(.*)$", line)
         if directive:
             flush()
-            pending = _marks(directive[1].split(), f"{path}:{k}")
+            pending = _marks(shlex.split(directive[1]), f"{path}:{k}")
             continue
         m = HEADER_COMMAND.match(line)
         continued = bool(current) and current[-1].rstrip().endswith("\\")
