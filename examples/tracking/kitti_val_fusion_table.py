@@ -74,7 +74,7 @@ def main() -> None:
 
     def pooled(d: dict[str, TrackingResult], idx: Sequence[int] | np.ndarray) -> dict[str, float]:
         s = combine_results([d[recs[i]] for i in idx]).summary()
-        return {k: 100 * float(s[k]) for k in (*KEYS, "CLR_Re", "CLR_Pr")}
+        return {k: 100 * float(s[k]) for k in (*KEYS, "Rcll", "Prcn")}
 
     def recall(d: dict[str, dict[str, BinCounts]], idx: Sequence[int] | np.ndarray
                ) -> dict[str, float]:
@@ -102,7 +102,7 @@ def main() -> None:
         point = pooled(d, everything)
         cells = [f"{point[k]:.1f} {interval([b[k] for b in boot[(name, cls)]], '.1f')}"
                  for k in KEYS]
-        cells += [f"{point['CLR_Re']:.1f}", f"{point['CLR_Pr']:.1f}"]
+        cells += [f"{point['Rcll']:.1f}", f"{point['Prcn']:.1f}"]
         print(f"| {name} | {cls} | " + " | ".join(cells) + " |")
 
     print()
