@@ -213,15 +213,48 @@ def _angle_positions(idx: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
     return out
 
 
+# The Jacobian's entries that depend on the state, in the order Ekf.predict computes them
+# (flat indices into 15×15); the others are those of the identity.
+_J_POS = np.array([
+    0 * 15 + 6, 0 * 15 + 7, 0 * 15 + 8, 1 * 15 + 6, 1 * 15 + 7, 1 * 15 + 8,
+    2 * 15 + 6, 2 * 15 + 7, 2 * 15 + 8,
+    0 * 15 + 12, 0 * 15 + 13, 0 * 15 + 14, 1 * 15 + 12, 1 * 15 + 13, 1 * 15 + 14,
+    2 * 15 + 12, 2 * 15 + 13, 2 * 15 + 14,
+    3 * 15 + 9, 3 * 15 + 10, 3 * 15 + 11, 4 * 15 + 10, 4 * 15 + 11, 5 * 15 + 10, 5 * 15 + 11,
+    6 * 15 + 12, 7 * 15 + 13, 8 * 15 + 14,
+    0 * 15 + 3, 1 * 15 + 3, 2 * 15 + 3, 0 * 15 + 4, 1 * 15 + 4, 2 * 15 + 4, 0 * 15 + 5,
+    1 * 15 + 5,
+    3 * 15 + 3, 3 * 15 + 4, 4 * 15 + 3, 5 * 15 + 3, 5 * 15 + 4,
+], dtype=np.intp)
+
+
+@dataclass(frozen=True, slots=True)
+class _Selection:
+    """What a correction needs of its measured indices, computed once per index set."""
+
+    indices: npt.NDArray[np.int64]
+    angles: npt.NDArray[np.bool_] | None  # positions of roll, pitch, yaw; None when none
+
+
 class Ekf(FilterBase):
-    """The extended Kalman filter: the motion model's analytic Jacobian, Joseph-form update."""
+    """The extended Kalman filter: the motion model's analytic Jacobian, Joseph-form update.
+
+    Written for speed over the per-message numpy overhead: the Jacobian is one preallocated
+    array whose state-dependent entries are set in one assignment, the state is moved by the
+    motion model in scalars, and a correction works on the measured columns of ``P`` only (the
+    measurement model selects state variables, so ``H`` is never formed).
+    """
+
+    def __init__(self, *, process_noise: F64, initial_covariance: F64,
+                 dynamic_process_noise: bool = False) -> None:
+        super().__init__(process_noise=process_noise, initial_covariance=initial_covariance,
+                         dynamic_process_noise=dynamic_process_noise)
+        self._jacobian = np.eye(STATE_SIZE)
+        self._selections: dict[bytes, _Selection] = {}
 
     def predict(self, dt: float) -> None:
         s = self.state
-        roll, pitch, yaw = float(s[3]), float(s[4]), float(s[5])
-        vx, vy, vz = float(s[6]), float(s[7]), float(s[8])
-        vp, vyaw = float(s[10]), float(s[11])
-        ax, ay, az = float(s[12]), float(s[13]), float(s[14])
+        x, y, z, roll, pitch, yaw, vx, vy, vz, vr, vp, vyaw, ax, ay, az = s.tolist()
         sr, cr = math.sin(roll), math.cos(roll)
         sp, cp = math.sin(pitch), math.cos(pitch)
         sy, cy = math.sin(yaw), math.cos(yaw)
@@ -233,65 +266,79 @@ class Ekf(FilterBase):
         r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
         r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
         r20, r21, r22 = -sp, cp * sr, cp * cr
-        f = _EYE.copy()
-        f[0, 6], f[0, 7], f[0, 8] = r00 * dt, r01 * dt, r02 * dt
-        f[1, 6], f[1, 7], f[1, 8] = r10 * dt, r11 * dt, r12 * dt
-        f[2, 6], f[2, 7], f[2, 8] = r20 * dt, r21 * dt, r22 * dt
-        f[0, 12], f[0, 13], f[0, 14] = r00 * half, r01 * half, r02 * half
-        f[1, 12], f[1, 13], f[1, 14] = r10 * half, r11 * half, r12 * half
-        f[2, 12], f[2, 13], f[2, 14] = r20 * half, r21 * half, r22 * half
-        f[3, 9] = dt
-        f[3, 10] = sr * tp * dt
-        f[3, 11] = cr * tp * dt
-        f[4, 10] = cr * dt
-        f[4, 11] = -sr * dt
-        f[5, 10] = sr * cpi * dt
-        f[5, 11] = cr * cpi * dt
-        f[6, 12] = f[7, 13] = f[8, 14] = dt
-        j = f.copy()
-        # d(R·u)/d(roll, pitch, yaw)
-        j[0, 3] = (cy * sp * cr + sy * sr) * uy + (-cy * sp * sr + sy * cr) * uz
-        j[1, 3] = (sy * sp * cr - cy * sr) * uy + (-sy * sp * sr - cy * cr) * uz
-        j[2, 3] = cp * cr * uy - cp * sr * uz
-        j[0, 4] = -cy * sp * ux + cy * cp * sr * uy + cy * cp * cr * uz
-        j[1, 4] = -sy * sp * ux + sy * cp * sr * uy + sy * cp * cr * uz
-        j[2, 4] = -cp * ux - sp * sr * uy - sp * cr * uz
-        j[0, 5] = -sy * cp * ux + (-sy * sp * sr - cy * cr) * uy + (-sy * sp * cr + cy * sr) * uz
-        j[1, 5] = cy * cp * ux + (cy * sp * sr - sy * cr) * uy + (cy * sp * cr + sy * sr) * uz
-        # d(Euler rates)/d(roll, pitch)
-        j[3, 3] = 1.0 + (cr * tp * vp - sr * tp * vyaw) * dt
-        j[3, 4] = (cpi * cpi * sr * vp + cpi * cpi * cr * vyaw) * dt
-        j[4, 3] = (-sr * vp - cr * vyaw) * dt
-        j[5, 3] = (cr * cpi * vp - sr * cpi * vyaw) * dt
-        j[5, 4] = (sr * tp * cpi * vp + cr * tp * cpi * vyaw) * dt
+        j = self._jacobian
+        j.flat[_J_POS] = (
+            r00 * dt, r01 * dt, r02 * dt, r10 * dt, r11 * dt, r12 * dt,
+            r20 * dt, r21 * dt, r22 * dt,
+            r00 * half, r01 * half, r02 * half, r10 * half, r11 * half, r12 * half,
+            r20 * half, r21 * half, r22 * half,
+            dt, sr * tp * dt, cr * tp * dt, cr * dt, -sr * dt, sr * cpi * dt, cr * cpi * dt,
+            dt, dt, dt,
+            # d(R·u)/d(roll, pitch, yaw)
+            (cy * sp * cr + sy * sr) * uy + (-cy * sp * sr + sy * cr) * uz,
+            (sy * sp * cr - cy * sr) * uy + (-sy * sp * sr - cy * cr) * uz,
+            cp * cr * uy - cp * sr * uz,
+            -cy * sp * ux + cy * cp * sr * uy + cy * cp * cr * uz,
+            -sy * sp * ux + sy * cp * sr * uy + sy * cp * cr * uz,
+            -cp * ux - sp * sr * uy - sp * cr * uz,
+            -sy * cp * ux + (-sy * sp * sr - cy * cr) * uy + (-sy * sp * cr + cy * sr) * uz,
+            cy * cp * ux + (cy * sp * sr - sy * cr) * uy + (cy * sp * cr + sy * sr) * uz,
+            # d(Euler rates)/d(roll, pitch)
+            1.0 + (cr * tp * vp - sr * tp * vyaw) * dt,
+            (cpi * cpi * sr * vp + cpi * cpi * cr * vyaw) * dt,
+            (-sr * vp - cr * vyaw) * dt,
+            (cr * cpi * vp - sr * cpi * vyaw) * dt,
+            (sr * tp * cpi * vp + cr * tp * cpi * vyaw) * dt,
+        )
         q = self._process_noise()
-        self.state = f @ s
-        self._wrap_state()
+        # The motion model (F·x) in scalars.
+        out = s.copy()
+        out[0:9] = (
+            x + r00 * ux + r01 * uy + r02 * uz,
+            y + r10 * ux + r11 * uy + r12 * uz,
+            z + r20 * ux + r21 * uy + r22 * uz,
+            clamp_rotation(roll + dt * (vr + sr * tp * vp + cr * tp * vyaw)),
+            clamp_rotation(pitch + dt * (cr * vp - sr * vyaw)),
+            clamp_rotation(yaw + dt * (sr * cpi * vp + cr * cpi * vyaw)),
+            vx + ax * dt, vy + ay * dt, vz + az * dt,
+        )
+        self.state = out
         self.covariance = j @ self.covariance @ j.T + dt * q
+
+    def _selection(self, idx: npt.NDArray[np.int64]) -> _Selection:
+        key = idx.tobytes()
+        found = self._selections.get(key)
+        if found is None:
+            angles = _angle_positions(idx)
+            found = _Selection(indices=idx.copy(), angles=angles if angles.any() else None)
+            if len(self._selections) > 4096:
+                self._selections.clear()
+            self._selections[key] = found
+        return found
 
     def correct(self, m: Measurement) -> None:
         sub = self._subset(m)
         if sub is None:
             return
         idx, z, r = sub
+        sel = self._selection(idx)
         p = self.covariance
-        pht = p[:, idx]  # P Hᵀ
-        s = pht[idx] + r  # H P Hᵀ + R
+        pht = p.take(idx, axis=1)  # P Hᵀ
+        s = pht.take(idx, axis=0) + r  # H P Hᵀ + R
         s_inv = _inverse(s, m)
         k = pht @ s_inv
-        innovation = z - self.state[idx]
-        angles = _angle_positions(idx)
-        if angles.any():
-            innovation[angles] = _wrap_array(innovation[angles])
+        innovation = z - self.state.take(idx)
+        if sel.angles is not None:
+            innovation[sel.angles] = _wrap_array(innovation[sel.angles])
         if not self._passes_gate(innovation, s_inv, m.rejection_threshold):
             return
         self.state = self.state + k @ innovation
         # Joseph form (I - KH) P (I - KH)' + K R K' (H selects state rows); it keeps P
         # positive definite where the short form P - KHP loses it to rounding.
         # (I - KH) P (I - KH)' in two factor steps without forming I - KH:
-        # A = P - K (HP), then A (I - KH)' = A - (A H') K'.
-        a = p - k @ p[idx, :]
-        self.covariance = a - a[:, idx] @ k.T + k @ r @ k.T
+        # A = P - K (HP), then A (I - KH)' = A - (A H') K'. (HP = (PHᵀ)ᵀ: P is symmetric.)
+        a = p - k @ pht.T
+        self.covariance = a - a.take(idx, axis=1) @ k.T + k @ r @ k.T
         self._wrap_state()
 
 
