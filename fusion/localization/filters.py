@@ -107,6 +107,7 @@ class FilterBase:
         self.initialized = False
         self.last_measurement_time_s = 0.0
         self.rejected = 0
+        self._guarded: dict[int, tuple[F64, F64]] = {}
 
     def reset(self) -> None:
         self.state = np.zeros(STATE_SIZE, dtype=np.float64)
@@ -170,11 +171,21 @@ class FilterBase:
         else:
             idx, z = m.indices[finite], values[finite]
             r = m.covariance[np.ix_(finite, finite)]
+        # Preparers hand out the same covariance array for every message whose covariance and
+        # transform repeat: its guarded form is kept per array (held, so its id stays its own).
+        key = id(r)
+        found = self._guarded.get(key)
+        if found is not None and found[0] is r:
+            return idx, z, found[1]
+        guarded = r
         d = np.diagonal(r)
         if not (d >= 1e-9).all():
-            r = r.copy()
-            np.fill_diagonal(r, np.maximum(np.abs(d), 1e-9))
-        return idx, z, r
+            guarded = r.copy()
+            np.fill_diagonal(guarded, np.maximum(np.abs(d), 1e-9))
+        if len(self._guarded) > 1024:
+            self._guarded.clear()
+        self._guarded[key] = (r, guarded)
+        return idx, z, guarded
 
     def _passes_gate(self, innovation: F64, s_inv: F64, threshold: float) -> bool:
         if math.isinf(threshold) or threshold >= 1e150:

@@ -35,7 +35,9 @@ from fusion.localization.geometry import (
     rpy_from_rot,
 )
 
-__all__ = ["IDENTITY", "FrameLookup", "Preparer", "RigidTransform", "is_unset", "merge"]
+__all__ = [
+    "IDENTITY", "FrameLookup", "Merger", "Preparer", "RigidTransform", "is_unset", "merge",
+]
 
 # (rotation 3×3, translation 3): maps points of the source frame into the target frame.
 RigidTransform = tuple[F64, F64]
@@ -462,3 +464,28 @@ def merge(parts: list[Measurement]) -> Measurement:
         k += m
     return Measurement(topic="+".join(p.topic for p in parts), time_s=parts[0].time_s,
                        indices=idx, values=values, covariance=cov)
+
+
+class Merger:
+    """:func:`merge` with the joined indices and block-diagonal covariance kept per combination
+    of parts: the preparer hands out the same (cached) index and covariance arrays for every
+    message of a topic while TF and the covariances stay the same, so only the values are
+    joined per message. The cache holds the parts' arrays, so their ids stay theirs."""
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple[int, ...], tuple[list[F64 | I64], I64, F64]] = {}
+
+    def __call__(self, parts: list[Measurement]) -> Measurement:
+        if len(parts) == 1:
+            return parts[0]
+        key = tuple(id(a) for p in parts for a in (p.indices, p.covariance))
+        found = self._cache.get(key)
+        if found is None:
+            joined = merge(parts)
+            if len(self._cache) > 1024:
+                self._cache.clear()
+            keep: list[F64 | I64] = [a for p in parts for a in (p.indices, p.covariance)]
+            found = self._cache[key] = (keep, joined.indices, joined.covariance)
+        return Measurement(topic="+".join(p.topic for p in parts), time_s=parts[0].time_s,
+                           indices=found[1], values=np.concatenate([p.values for p in parts]),
+                           covariance=found[2])

@@ -19,7 +19,7 @@ import numpy as np
 
 from fusion.localization.filters import Ekf, FilterBase, Measurement, Ukf
 from fusion.localization.geometry import F64
-from fusion.localization.measurements import FrameLookup, Preparer, is_unset, merge
+from fusion.localization.measurements import FrameLookup, Merger, Preparer, is_unset
 from fusion.localization.params import LocalizationConfig, SensorConfig
 
 __all__ = ["FilteredState", "LocalizationNode", "make_filter"]
@@ -142,6 +142,7 @@ class LocalizationNode:
         # two_d_mode's shared pins one joint update equals the reference's one after another.
         self._merge = config.filter_type == "ekf" and not config.two_d_mode
         self._parts: list[Measurement] = []
+        self._merger = Merger()
         self.counts = _Counts()
         self._queue: list[tuple[float, int, Measurement]] = []
         self._seq = 0
@@ -177,7 +178,7 @@ class LocalizationNode:
 
     def _end_message(self) -> None:
         if self._parts:
-            self._push(merge(self._parts))
+            self._push(self._merger(self._parts))
             self._parts = []
 
     def receive(self, sensor: SensorConfig, msg: object) -> None:
