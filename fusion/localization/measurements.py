@@ -373,9 +373,9 @@ class Preparer:
         values6 = np.empty(6)
         values6[3:6] = t_rot @ np.asarray(angular, dtype=np.float64)
         lin = t_rot @ np.asarray(linear, dtype=np.float64)
-        if t_pos.any():
-            ox, oy, oz = float(t_pos[0]), float(t_pos[1]), float(t_pos[2])
-            wx, wy, wz = (float(v) for v in state_body_rates)
+        if any(t_pos.tolist()):  # (a list: cheaper than ndarray.any on 3 values)
+            ox, oy, oz = t_pos.tolist()
+            wx, wy, wz = state_body_rates.tolist()
             lin = lin + np.array([oy * wz - oz * wy, oz * wx - ox * wz, ox * wy - oy * wx])
         values6[0:3] = lin
         cov = np.asarray(covariance36, dtype=np.float64).reshape(6, 6)
@@ -431,11 +431,11 @@ class Preparer:
                     gx, gy, gz = (float(v) for v in t_rot.T @ np.array([gx, gy, gz]))
             ax, ay, az = ax - gx, ay - gy, az - gz
         acc = t_rot @ np.array([ax, ay, az])
-        if t_pos.any():
-            ox, oy, oz = float(t_pos[0]), float(t_pos[1]), float(t_pos[2])
+        if any(t_pos.tolist()):  # (a list: cheaper than ndarray.any on 3 values)
+            ox, oy, oz = t_pos.tolist()
             aa = angular_acceleration
-            wx, wy, wz = float(state[9]), float(state[10]), float(state[11])
-            tx, ty, tz = float(aa[0]), float(aa[1]), float(aa[2])
+            wx, wy, wz = state[9:12].tolist()
+            tx, ty, tz = aa.tolist()
             cx, cy, cz = oy * wz - oz * wy, oz * wx - ox * wz, ox * wy - oy * wx  # o × ω
             acc = acc + np.array([
                 (oy * tz - oz * ty) - (cy * wz - cz * wy),
