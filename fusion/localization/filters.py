@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from numpy.linalg import _umath_linalg
 
 from fusion.errors import FusionError
 from fusion.localization.geometry import F64, clamp_rotation
@@ -204,9 +205,13 @@ class FilterBase:
 
 
 def _inverse(s: F64, m: Measurement) -> F64:
+    # np.linalg.inv's own gufunc, without its wrapper's checks and conversions (half its cost
+    # on these small matrices, the same numbers): a singular matrix sets "invalid", which
+    # np.linalg.inv turns into LinAlgError and this into FusionError.
     try:
-        out: F64 = np.linalg.inv(s).astype(np.float64, copy=False)
-    except np.linalg.LinAlgError as err:
+        with np.errstate(invalid="raise", over="ignore", divide="ignore", under="ignore"):
+            out: F64 = _umath_linalg.inv(s, signature="d->d")
+    except FloatingPointError as err:
         raise FusionError(
             f"{m.topic} at {m.time_s:.9f} s: the innovation covariance is singular (the filter "
             "diverged: check process_noise_covariance and the inputs' covariances)"

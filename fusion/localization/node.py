@@ -143,6 +143,7 @@ class LocalizationNode:
         self._merge = config.filter_type == "ekf" and not config.two_d_mode
         self._parts: list[Measurement] = []
         self._merger = Merger()
+        self._gyro_covs: dict[bytes, F64] = {}
         self.counts = _Counts()
         self._queue: list[tuple[float, int, Measurement]] = []
         self._seq = 0
@@ -256,12 +257,11 @@ class LocalizationNode:
             if not np.isfinite(gyro_cov).all():
                 self.counts.bad_covariance += 1
             else:
-                cov = np.zeros((6, 6))
-                cov[3:, 3:] = gyro_cov.reshape(3, 3)
+                cov = self._gyro_covariance(gyro_cov)
                 self._enqueue(prep.twist(
                     topic=f"{sensor.name}_twist", stamp_ns=stamp, frame_id=frame,
                     linear=(0.0, 0.0, 0.0), angular=_xyz(msg.angular_velocity),  # type: ignore[attr-defined]
-                    covariance36=cov.reshape(36), mask=masks["twist"], target_frame=base,
+                    covariance36=cov, mask=masks["twist"], target_frame=base,
                     threshold=sensor.twist_rejection_threshold, state_body_rates=rates,
                 ))
         if "acceleration" in masks and not is_unset(acc_cov):
@@ -278,6 +278,21 @@ class LocalizationNode:
                     threshold=sensor.linear_acceleration_rejection_threshold,
                     state=self.filter.state, angular_acceleration=self.angular_acceleration,
                 ))
+
+    def _gyro_covariance(self, gyro_cov: F64) -> F64:
+        """The 36-entry twist covariance of an IMU's 3×3 angular velocity covariance (kept per
+        covariance: drivers send the same one in every message; read-only)."""
+        key = gyro_cov.tobytes()
+        found = self._gyro_covs.get(key)
+        if found is None:
+            six = np.zeros((6, 6))
+            six[3:, 3:] = gyro_cov.reshape(3, 3)
+            found = six.reshape(36)
+            found.flags.writeable = False
+            if len(self._gyro_covs) > 1024:
+                self._gyro_covs.clear()
+            self._gyro_covs[key] = found
+        return found
 
     # ------------------------------------------------------------------ the timer
     def tick(self, now_ns: int) -> FilteredState | None:
