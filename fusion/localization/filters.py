@@ -353,8 +353,9 @@ class Ekf(FilterBase):
         # positive definite where the short form P - KHP loses it to rounding.
         # (I - KH) P (I - KH)' in two factor steps without forming I - KH:
         # A = P - K (HP), then A (I - KH)' = A - (A H') K'. (HP = (PHᵀ)ᵀ: P is symmetric.)
+        # With K R K' added: A - (A H' - K R) K'.
         a = p - k @ pht.T
-        self.covariance = a - a.take(idx, axis=1) @ k.T + k @ r @ k.T
+        self.covariance = a - (a.take(idx, axis=1) - k @ r) @ k.T
         self._wrap_state()
 
 
