@@ -92,6 +92,7 @@ class Preparer:
     _masks: dict[tuple[bytes, bytes, int], I64] = field(default_factory=dict)
     _covs: dict[tuple[bytes, bytes, bytes, int], F64] = field(default_factory=dict)
     _mounts: dict[bytes, tuple[float, float, float, F64]] = field(default_factory=dict)
+    _orientation_covs: dict[bytes, F64] = field(default_factory=dict)
 
     def reset(self) -> None:
         self.memory.clear()
@@ -100,6 +101,7 @@ class Preparer:
         self._masks.clear()
         self._covs.clear()
         self._mounts.clear()
+        self._orientation_covs.clear()
 
     # ------------------------------------------------------------------ helpers
     def accept(self, topic: str, stamp_ns: int) -> _TopicMemory | None:
@@ -269,8 +271,7 @@ class Preparer:
         a2 = clamp_rotation(y - y_off)
         cy, sy = math.cos(y_off), math.sin(y_off)
         roll, pitch, yaw = cy * a0 - sy * a1, sy * a0 + cy * a1, a2
-        cov6 = np.zeros((6, 6))
-        cov6[3:, 3:] = np.asarray(covariance9, dtype=np.float64).reshape(3, 3)
+        cov6 = self._orientation_cov6(np.asarray(covariance9, dtype=np.float64))
         if not (differential or relative):
             idx = self._indices(yaw_rot, mask[0:6], 0)
             values6 = np.zeros(6)
@@ -292,6 +293,20 @@ class Preparer:
         values6[3:6] = rpy_from_rot(rot_meas)
         cov_sel = self._rotated_cov(yaw_rot, cov6, idx, 0)
         return self._make(topic, stamp_ns, idx, values6[idx], cov_sel, threshold)
+
+    def _orientation_cov6(self, covariance9: F64) -> F64:
+        """The 6×6 pose covariance of an orientation's 3×3 one (kept per covariance, read-only:
+        drivers send the same one in every message)."""
+        key = covariance9.tobytes()
+        found = self._orientation_covs.get(key)
+        if found is None:
+            found = np.zeros((6, 6))
+            found[3:, 3:] = covariance9.reshape(3, 3)
+            found.flags.writeable = False
+            if len(self._orientation_covs) > 1024:
+                self._orientation_covs.clear()
+            self._orientation_covs[key] = found
+        return found
 
     def _mounting(self, t_rot: F64) -> tuple[float, float, float, F64]:
         key = t_rot.tobytes()
