@@ -35,7 +35,9 @@ from fusion.localization.geometry import (
     rpy_from_rot,
 )
 
-__all__ = ["IDENTITY", "FrameLookup", "Preparer", "RigidTransform", "is_unset", "merge"]
+__all__ = [
+    "IDENTITY", "FrameLookup", "Merger", "Preparer", "RigidTransform", "is_unset", "merge",
+]
 
 # (rotation 3×3, translation 3): maps points of the source frame into the target frame.
 RigidTransform = tuple[F64, F64]
@@ -90,6 +92,7 @@ class Preparer:
     _masks: dict[tuple[bytes, bytes, int], I64] = field(default_factory=dict)
     _covs: dict[tuple[bytes, bytes, bytes, int], F64] = field(default_factory=dict)
     _mounts: dict[bytes, tuple[float, float, float, F64]] = field(default_factory=dict)
+    _orientation_covs: dict[bytes, F64] = field(default_factory=dict)
 
     def reset(self) -> None:
         self.memory.clear()
@@ -98,6 +101,7 @@ class Preparer:
         self._masks.clear()
         self._covs.clear()
         self._mounts.clear()
+        self._orientation_covs.clear()
 
     # ------------------------------------------------------------------ helpers
     def accept(self, topic: str, stamp_ns: int) -> _TopicMemory | None:
@@ -267,8 +271,7 @@ class Preparer:
         a2 = clamp_rotation(y - y_off)
         cy, sy = math.cos(y_off), math.sin(y_off)
         roll, pitch, yaw = cy * a0 - sy * a1, sy * a0 + cy * a1, a2
-        cov6 = np.zeros((6, 6))
-        cov6[3:, 3:] = np.asarray(covariance9, dtype=np.float64).reshape(3, 3)
+        cov6 = self._orientation_cov6(np.asarray(covariance9, dtype=np.float64))
         if not (differential or relative):
             idx = self._indices(yaw_rot, mask[0:6], 0)
             values6 = np.zeros(6)
@@ -290,6 +293,20 @@ class Preparer:
         values6[3:6] = rpy_from_rot(rot_meas)
         cov_sel = self._rotated_cov(yaw_rot, cov6, idx, 0)
         return self._make(topic, stamp_ns, idx, values6[idx], cov_sel, threshold)
+
+    def _orientation_cov6(self, covariance9: F64) -> F64:
+        """The 6×6 pose covariance of an orientation's 3×3 one (kept per covariance, read-only:
+        drivers send the same one in every message)."""
+        key = covariance9.tobytes()
+        found = self._orientation_covs.get(key)
+        if found is None:
+            found = np.zeros((6, 6))
+            found[3:, 3:] = covariance9.reshape(3, 3)
+            found.flags.writeable = False
+            if len(self._orientation_covs) > 1024:
+                self._orientation_covs.clear()
+            self._orientation_covs[key] = found
+        return found
 
     def _mounting(self, t_rot: F64) -> tuple[float, float, float, F64]:
         key = t_rot.tobytes()
@@ -371,9 +388,9 @@ class Preparer:
         values6 = np.empty(6)
         values6[3:6] = t_rot @ np.asarray(angular, dtype=np.float64)
         lin = t_rot @ np.asarray(linear, dtype=np.float64)
-        if t_pos.any():
-            ox, oy, oz = float(t_pos[0]), float(t_pos[1]), float(t_pos[2])
-            wx, wy, wz = (float(v) for v in state_body_rates)
+        if any(t_pos.tolist()):  # (a list: cheaper than ndarray.any on 3 values)
+            ox, oy, oz = t_pos.tolist()
+            wx, wy, wz = state_body_rates.tolist()
             lin = lin + np.array([oy * wz - oz * wy, oz * wx - ox * wz, ox * wy - oy * wx])
         values6[0:3] = lin
         cov = np.asarray(covariance36, dtype=np.float64).reshape(6, 6)
@@ -429,11 +446,11 @@ class Preparer:
                     gx, gy, gz = (float(v) for v in t_rot.T @ np.array([gx, gy, gz]))
             ax, ay, az = ax - gx, ay - gy, az - gz
         acc = t_rot @ np.array([ax, ay, az])
-        if t_pos.any():
-            ox, oy, oz = float(t_pos[0]), float(t_pos[1]), float(t_pos[2])
+        if any(t_pos.tolist()):  # (a list: cheaper than ndarray.any on 3 values)
+            ox, oy, oz = t_pos.tolist()
             aa = angular_acceleration
-            wx, wy, wz = float(state[9]), float(state[10]), float(state[11])
-            tx, ty, tz = float(aa[0]), float(aa[1]), float(aa[2])
+            wx, wy, wz = state[9:12].tolist()
+            tx, ty, tz = aa.tolist()
             cx, cy, cz = oy * wz - oz * wy, oz * wx - ox * wz, ox * wy - oy * wx  # o × ω
             acc = acc + np.array([
                 (oy * tz - oz * ty) - (cy * wz - cz * wy),
@@ -462,3 +479,28 @@ def merge(parts: list[Measurement]) -> Measurement:
         k += m
     return Measurement(topic="+".join(p.topic for p in parts), time_s=parts[0].time_s,
                        indices=idx, values=values, covariance=cov)
+
+
+class Merger:
+    """:func:`merge` with the joined indices and block-diagonal covariance kept per combination
+    of parts: the preparer hands out the same (cached) index and covariance arrays for every
+    message of a topic while TF and the covariances stay the same, so only the values are
+    joined per message. The cache holds the parts' arrays, so their ids stay theirs."""
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple[int, ...], tuple[list[F64 | I64], I64, F64]] = {}
+
+    def __call__(self, parts: list[Measurement]) -> Measurement:
+        if len(parts) == 1:
+            return parts[0]
+        key = tuple(id(a) for p in parts for a in (p.indices, p.covariance))
+        found = self._cache.get(key)
+        if found is None:
+            joined = merge(parts)
+            if len(self._cache) > 1024:
+                self._cache.clear()
+            keep: list[F64 | I64] = [a for p in parts for a in (p.indices, p.covariance)]
+            found = self._cache[key] = (keep, joined.indices, joined.covariance)
+        return Measurement(topic="+".join(p.topic for p in parts), time_s=parts[0].time_s,
+                           indices=found[1], values=np.concatenate([p.values for p in parts]),
+                           covariance=found[2])
