@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from numpy.linalg import _umath_linalg
 
 from fusion.errors import FusionError
 from fusion.localization.geometry import F64, clamp_rotation
@@ -205,13 +204,11 @@ class FilterBase:
 
 
 def _inverse(s: F64, m: Measurement) -> F64:
-    # np.linalg.inv's own gufunc, without its wrapper's checks and conversions (half its cost
-    # on these small matrices, the same numbers): a singular matrix sets "invalid", which
-    # np.linalg.inv turns into LinAlgError and this into FusionError.
+    # np.linalg.inv, the public API (calling its private gufunc directly saved about 3 % of a
+    # replay, not worth depending on numpy's internals); a singular matrix is a FusionError.
     try:
-        with np.errstate(invalid="raise", over="ignore", divide="ignore", under="ignore"):
-            out: F64 = _umath_linalg.inv(s, signature="d->d")
-    except FloatingPointError as err:
+        out = np.asarray(np.linalg.inv(s), dtype=np.float64)
+    except np.linalg.LinAlgError as err:
         raise FusionError(
             f"{m.topic} at {m.time_s:.9f} s: the innovation covariance is singular (the filter "
             "diverged: check process_noise_covariance and the inputs' covariances)"
