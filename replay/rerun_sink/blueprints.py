@@ -33,20 +33,39 @@ __all__ = [
 TIMELINES = (TIMELINE_LOG_TIME, TIMELINE_STAMP, TIMELINE_FRAME)
 
 
-def _image_views(image_entities: Sequence[str]) -> tuple[list[str], list[rrb.View]]:
+def _image_views(
+    image_entities: Sequence[str],
+    camera_frames: Mapping[str, str] | None = None,
+    cloud_entities: Sequence[str] = (),
+) -> tuple[list[str], list[rrb.View]]:
     """3D-view exclusions and one 2D view each for entities that hold 2D images.
 
     A 2D image inside a 3D view (without a pinhole) is an error in the viewer, and a 2D view
-    of an image's whole subtree would pull in 3D children (a grid's textured ``plane``)."""
+    of an image's whole subtree would pull in 3D children (a grid's textured ``plane``).
+    An image placed in a camera's pinhole frame (``camera_frames``: entity → that 2D frame)
+    stays in the 3D view (in its camera's frustum), and its 2D view, in that frame, shows the
+    ``cloud_entities`` too: the viewer projects them into the image through the TF tree."""
+    cameras = {f"/{e.strip('/')}": f for e, f in (camera_frames or {}).items()}
+    clouds = [f"+ /{e.strip('/')}" for e in cloud_entities if e.strip("/")]
     paths = [f"/{e.strip('/')}" for e in image_entities if e.strip("/")]
     # Excluding an entity hides its subtree in the viewer: a grid's textured plane below its
     # image is brought back by name.
-    excluded = [rule for p in paths for rule in (f"- {p}", f"+ {p}/plane")]
+    excluded = [rule for p in paths if p not in cameras
+                for rule in (f"- {p}", f"+ {p}/plane")]
     views: list[rrb.View] = [
         rrb.Spatial2DView(origin=p, name=p.rsplit("/", 1)[-1] or p, contents=["+ $origin"])
+        if p not in cameras else
+        rrb.Spatial2DView(origin=p, name=_camera_view_name(p), contents=["+ $origin", *clouds],
+                          spatial_information=rrb.SpatialInformation(target_frame=cameras[p]))
         for p in paths
     ]
     return excluded, views
+
+
+def _camera_view_name(path: str) -> str:
+    """``/topics/kitti/image_02/compressed`` → ``kitti/image_02/compressed`` (the last part
+    alone is often only the transport)."""
+    return path.strip("/").removeprefix("topics/") or path
 
 
 UNIT_SUFFIXES: tuple[tuple[str, str], ...] = (
@@ -122,15 +141,21 @@ def default_blueprint(
     trajectory_entities: Sequence[str] = (),
     geo_entities: Sequence[str] = (),
     timeline: str | None = None,
+    camera_frames: Mapping[str, str] | None = None,
+    cloud_entities: Sequence[str] = (),
 ) -> rrb.Blueprint:
     """A 3D view of everything, 2D views of the images, plots (one per unit) and logs; one 3D
     view per strategy when given.
+
+    Images in a camera's pinhole frame (``camera_frames``: image entity → 2D frame) are shown
+    in 3D too, and their 2D views project the ``cloud_entities`` on them. With more than two
+    images their views are tabs.
 
     Strategy ``name`` is expected under ``strategies/<name>/``; every strategy view shows the
     raw ``topics/`` and the ``tf/`` tree beside that strategy's products. Trajectories grow
     with the time cursor; ``timeline`` is the one the time panel starts on.
     """
-    excluded, image_views = _image_views(image_entities)
+    excluded, image_views = _image_views(image_entities, camera_frames, cloud_entities)
     excluded += [f"- /{e.strip('/')}" for e in geo_entities]
     overrides = growing(trajectory_entities)
     panel = [rrb.TimePanel(timeline=timeline)] if timeline else []
@@ -141,7 +166,7 @@ def default_blueprint(
     )
     side: list[rrb.View] = [
         *maps,
-        *image_views[:2],
+        *(image_views if len(image_views) <= 2 else [rrb.Tabs(*image_views)]),  # type: ignore[list-item]
         *(plots if len(plots) == 1 else [rrb.Tabs(*plots)]),  # type: ignore[list-item]
         rrb.TextLogView(origin="/", name="Log"),
     ]

@@ -195,6 +195,7 @@ def _on_laser_scan(out: SinkStream, msg: Message, entity: str) -> None:
 def _on_point_cloud2(out: SinkStream, msg: Message, entity: str) -> None:
     pts, colors = _cloud_xyz_rgb(msg.data)
     out.points(entity, _frame_of(msg.data), pts, colors)
+    out.cloud_entities.add(entity)
 
 
 def _on_range(out: SinkStream, msg: Message, entity: str) -> None:
@@ -217,9 +218,10 @@ def _on_range(out: SinkStream, msg: Message, entity: str) -> None:
 def _on_image(out: SinkStream, msg: Message, entity: str) -> None:
     pixels, model, encoding = _image_array(msg.data)
     if model is not None:
-        out.image(entity, rr.Image(pixels, color_model=model))
+        out.image(entity, rr.Image(pixels, color_model=model), frame_id=_frame_of(msg.data))
     else:
-        out.image(entity, rr.DepthImage(pixels, meter=1000.0 if encoding == "16uc1" else 1.0))
+        out.image(entity, rr.DepthImage(pixels, meter=1000.0 if encoding == "16uc1" else 1.0),
+                  frame_id=_frame_of(msg.data))
 
 
 def _on_compressed_image(out: SinkStream, msg: Message, entity: str) -> None:
@@ -228,7 +230,8 @@ def _on_compressed_image(out: SinkStream, msg: Message, entity: str) -> None:
     payload = np.asarray(d.data, dtype=np.uint8).tobytes()
     if "compresseddepth" in fmt.lower():
         payload = payload[12:]  # compressed_depth_image_transport's config header
-    out.image(entity, rr.EncodedImage(contents=payload, media_type=_compressed_media_type(fmt)))
+    out.image(entity, rr.EncodedImage(contents=payload, media_type=_compressed_media_type(fmt)),
+              frame_id=_frame_of(d))
 
 
 def _on_imu(out: SinkStream, msg: Message, entity: str) -> None:

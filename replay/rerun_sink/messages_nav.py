@@ -5,7 +5,8 @@ turtlesim's ``Pose``, ``TransformStamped``, ``PointStamped``) are drawn as a mar
 heading) plus a growing ``trajectory`` line, covariances as 1σ ellipsoids; ``PoseArray`` as
 heading arrows; twists, accelerations and wrenches as arrows in their frame (stamped ones) and
 series named with their units; ``Path`` and ``PolygonStamped`` as lines; ``JointState`` as
-series per joint; ``CameraInfo`` and ROS logs (``/rosout``) as text.
+series per joint; ``CameraInfo`` as the camera's ``Pinhole`` (and its numbers as text); ROS
+logs (``/rosout``) as text.
 """
 
 from __future__ import annotations
@@ -203,8 +204,18 @@ def on_joint_state(out: SinkStream, msg: Message, entity: str) -> None:
 
 
 def on_camera_info(out: SinkStream, msg: Message, entity: str) -> None:
+    """The numbers as text (when they change) and the camera's ``Pinhole`` in its frame: K, or
+    P's left 3x3 where K is zero (a rectified camera given by P alone)."""
     d = msg.data
     k = np.asarray(d.k if hasattr(d, "k") else d.K, dtype=np.float64).reshape(-1)
+    p = np.asarray(d.p if hasattr(d, "p") else d.P, dtype=np.float64).reshape(-1)
+    model = k.reshape(3, 3) if k.size == 9 and k[0] > 0.0 else (
+        p.reshape(3, 4)[:, :3] if p.size == 12 else None)
+    if model is not None:
+        out.pinhole(_frame(d), image_from_camera=model, width=int(d.width),
+                    height=int(d.height))
+    if k.size != 9:
+        k = model.reshape(-1) if model is not None else np.zeros(9)
     text = (f"{int(d.width)}x{int(d.height)} {getattr(d, 'distortion_model', '')} "
             f"fx={k[0]:.1f} fy={k[4]:.1f} cx={k[2]:.1f} cy={k[5]:.1f}")
     if out.text_changed(entity, text):

@@ -451,5 +451,7 @@ class RerunSink:
                 series_entities=sorted(out.series_entities),
                 trajectory_entities=sorted(out.trajectory_entities),
                 geo_entities=sorted(out.geo_entities), timeline=timeline,
+                camera_frames=dict(out.camera_images),
+                cloud_entities=sorted(out.cloud_entities),
             )  # fmt: skip
         out.stream.send_blueprint(blueprint)

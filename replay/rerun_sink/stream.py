@@ -282,6 +282,15 @@ class SinkStream:
     ``stamp`` (the ``frame`` sequence whenever there is a frame)."""
     image_entities: set[str] = field(default_factory=set)
     """Entities holding 2D images: kept out of 3D views, each shown in a 2D view."""
+    pinholes: dict[str, str] = field(default_factory=dict)
+    """Camera frame → the 2D image frame its ``Pinhole`` (from the first CameraInfo) defines."""
+    image_frames: dict[str, str] = field(default_factory=dict)
+    """Image entity → the camera frame (``header.frame_id``) of its images."""
+    camera_images: dict[str, str] = field(default_factory=dict)
+    """Image entity → the pinhole image frame it is placed in (shown in 3D and in a 2D view
+    that projects the clouds)."""
+    cloud_entities: set[str] = field(default_factory=set)
+    """Entities holding raw point clouds (projected into the camera views)."""
     batch_rows: int = 1
     series_rows: int = 4096
     cloud_stride: int = 1
@@ -619,10 +628,53 @@ class SinkStream:
         self.row(entity, rr.Arrows3D, origins=origin,
                  vectors=np.array([heading], dtype=np.float64))
 
-    def image(self, entity: str, image: Any) -> None:
-        """A 2D image archetype (kept out of the 3D views, given a 2D view)."""
+    def image(self, entity: str, image: Any, *, frame_id: str = "") -> None:
+        """A 2D image archetype, given a 2D view; kept out of the 3D views unless its camera
+        frame ``frame_id`` has a pinhole (:meth:`pinhole`), which places it in 3D."""
         self.stream.log(entity, image)
         self.image_entities.add(entity)
+        camera = _frame_name(frame_id)
+        if camera and entity not in self.image_frames:
+            self.image_frames[entity] = camera
+            self._place_images(camera)
+
+    def pinhole(self, frame_id: str, *, image_from_camera: F64, width: int,
+                height: int) -> None:
+        """The camera model of ``frame_id`` as a static ``Pinhole`` (``camera_xyz`` RDF, the
+        ROS optical frame) at ``tf/<frame>/pinhole``: its child frame ``<frame>/image`` is the
+        2D space of that camera's images, which the viewer then shows in 3D, and into which a
+        2D view projects the 3D data (the clouds, through the TF tree). Only the first model
+        of a frame is logged (the sink logs every CameraInfo's numbers as text too)."""
+        camera = _frame_name(frame_id)
+        if not camera or camera in self.pinholes or width <= 0 or height <= 0:
+            return
+        k = np.asarray(image_from_camera, dtype=np.float64).reshape(3, 3)
+        if not np.all(np.isfinite(k)) or k[0, 0] <= 0.0 or k[1, 1] <= 0.0:
+            return
+        image_frame = f"{camera}/image"
+        self.pinholes[camera] = image_frame
+        self.frame_users.setdefault(camera, set()).add(self.current_topic or camera)
+        self.recording.log(
+            frame_entity(camera) + "/pinhole",
+            rr.Pinhole(image_from_camera=k, resolution=[int(width), int(height)],
+                       camera_xyz=rr.ViewCoordinates.RDF, parent_frame=camera,
+                       child_frame=image_frame, image_plane_distance=1.0),
+            static=True,
+        )
+        if not self.has_parent(camera) and camera not in self.tf_rooted:
+            self.root(camera)
+        self._place_images(camera)
+
+    def _place_images(self, camera: str) -> None:
+        """Put the images of ``camera`` (seen so far) in its pinhole's image frame, static (so
+        that an image logged before its CameraInfo is placed too)."""
+        image_frame = self.pinholes.get(camera)
+        if image_frame is None:
+            return
+        for entity, frame in self.image_frames.items():
+            if frame == camera and entity not in self.camera_images:
+                self.camera_images[entity] = image_frame
+                self.recording.log(entity, rr.CoordinateFrame(image_frame), static=True)
 
     def grid(
         self,
