@@ -44,10 +44,14 @@ def _image_views(
     of an image's whole subtree would pull in 3D children (a grid's textured ``plane``).
     An image placed in a camera's pinhole frame (``camera_frames``: entity → that 2D frame)
     stays in the 3D view (in its camera's frustum), and its 2D view, in that frame, shows the
-    ``cloud_entities`` too: the viewer projects them into the image through the TF tree."""
+    ``cloud_entities`` too (the viewer projects them into the image through the TF tree) and
+    the camera's other 2D data (image boxes in the same frame)."""
     cameras = {f"/{e.strip('/')}": f for e, f in (camera_frames or {}).items()}
     clouds = [f"+ /{e.strip('/')}" for e in cloud_entities if e.strip("/")]
     paths = [f"/{e.strip('/')}" for e in image_entities if e.strip("/")]
+    # 2D data of a camera that are not images (image boxes) join that camera's views.
+    overlays = {f: [f"+ {e}" for e, g in sorted(cameras.items()) if g == f and e not in paths]
+                for f in set(cameras.values())}
     # Excluding an entity hides its subtree in the viewer: a grid's textured plane below its
     # image is brought back by name.
     excluded = [rule for p in paths if p not in cameras
@@ -55,7 +59,8 @@ def _image_views(
     views: list[rrb.View] = [
         rrb.Spatial2DView(origin=p, name=p.rsplit("/", 1)[-1] or p, contents=["+ $origin"])
         if p not in cameras else
-        rrb.Spatial2DView(origin=p, name=_camera_view_name(p), contents=["+ $origin", *clouds],
+        rrb.Spatial2DView(origin=p, name=_camera_view_name(p),
+                          contents=["+ $origin", *overlays[cameras[p]], *clouds],
                           spatial_information=rrb.SpatialInformation(target_frame=cameras[p]))
         for p in paths
     ]

@@ -287,6 +287,7 @@ def _on_detection2d(out: SinkStream, msg: Message, entity: str) -> None:
             labels=labels,
         ),
     )
+    out.in_camera(entity, _frame_of(msg.data))
 
 
 def _on_detection3d(out: SinkStream, msg: Message, entity: str) -> None:

@@ -285,10 +285,10 @@ class SinkStream:
     pinholes: dict[str, str] = field(default_factory=dict)
     """Camera frame → the 2D image frame its ``Pinhole`` (from the first CameraInfo) defines."""
     image_frames: dict[str, str] = field(default_factory=dict)
-    """Image entity → the camera frame (``header.frame_id``) of its images."""
+    """Entity of 2D data (images, image boxes) → the camera frame (``header.frame_id``)."""
     camera_images: dict[str, str] = field(default_factory=dict)
-    """Image entity → the pinhole image frame it is placed in (shown in 3D and in a 2D view
-    that projects the clouds)."""
+    """Entity of 2D data → the pinhole image frame it is placed in (shown in 3D and in that
+    camera's 2D view, which projects the clouds)."""
     cloud_entities: set[str] = field(default_factory=set)
     """Entities holding raw point clouds (projected into the camera views)."""
     batch_rows: int = 1
@@ -633,6 +633,11 @@ class SinkStream:
         frame ``frame_id`` has a pinhole (:meth:`pinhole`), which places it in 3D."""
         self.stream.log(entity, image)
         self.image_entities.add(entity)
+        self.in_camera(entity, frame_id)
+
+    def in_camera(self, entity: str, frame_id: str) -> None:
+        """Note that ``entity`` holds 2D data (an image, image boxes) of camera ``frame_id``:
+        placed in that camera's image frame once it has a pinhole."""
         camera = _frame_name(frame_id)
         if camera and entity not in self.image_frames:
             self.image_frames[entity] = camera
