@@ -248,3 +248,63 @@ def test_clouds_projected_on_the_camera(tmp_path: Path) -> None:
         for i, x in enumerate(([10.0 + k, 1.0, -0.5, 1.0], [5.0, -2.0, 0.2, 1.0])):
             uvw = cam["P_rect_02"].reshape(3, 4) @ r0 @ rt @ np.asarray(x)
             np.testing.assert_allclose(pts.uv_px[i], uvw[:2] / uvw[2], atol=1e-4)
+
+
+def _blueprint_views(rrd: Path) -> dict[str, dict[str, object]]:
+    """The views of the .rrd's blueprint: view id → its kind, origin, contents (the list of
+    rules) and target frame."""
+    import rerun as rr
+
+    reader = rr.chunk.RrdReader(rrd)
+    (blueprint,) = reader.blueprints()
+    views: dict[str, dict[str, object]] = {}
+    for chunk in reader.stream(store=blueprint):
+        path = chunk.entity_path.strip("/").split("/")
+        if path[0] != "view":
+            continue
+        batch = chunk.to_record_batch()
+        for name in ("ViewBlueprint:space_origin", "ViewBlueprint:class_identifier",
+                     "ViewContents:query", "SpatialInformation:target_frame"):
+            if name in batch.schema.names:
+                last = [v for v in batch.column(name).to_pylist() if v is not None][-1]
+                field = name.split(":")[1]
+                views.setdefault(path[1], {})[field] = last if field == "query" else last[0]
+    return views
+
+
+def test_view_projects_the_clouds_on_each_camera(tmp_path: Path) -> None:
+    """``view`` of a converted drive: each camera's CameraInfo is a Pinhole (K, resolution,
+    RDF) in its frame, its images sit in that pinhole's image frame, and each camera's 2D view
+    (in that frame) holds the Velodyne cloud, which the viewer projects through the TF tree."""
+    from rrd_helpers import load_rrd
+
+    drive = make_drive(tmp_path / "k", image_size=(1242, 375))
+    mcap = tmp_path / "d.mcap"
+    kitti_raw_to_mcap(drive=drive, out_path=mcap)
+    rrd = tmp_path / "d.rrd"
+    assert main(["view", str(mcap), "--rrd", str(rrd)]) == 0
+    data = load_rrd(rrd)
+    cam = read_raw_calib(drive.parent / "calib_cam_to_cam.txt")
+    for frame, idx in (("camera_00", "00"), ("camera_02", "02"), ("camera", "02")):
+        pinhole = data[f"/tf/{frame}/pinhole"].static
+        # Rerun stores the 3x3 column-major
+        k = np.asarray(pinhole["Pinhole:image_from_camera"][0]).reshape(3, 3).T
+        np.testing.assert_allclose(k, cam[f"P_rect_{idx}"].reshape(3, 4)[:, :3], rtol=1e-6)
+        assert pinhole["Pinhole:resolution"] == [[[1242.0, 375.0]]]
+        assert pinhole["Pinhole:parent_frame"] == [[frame]]
+        assert pinhole["Pinhole:child_frame"] == [[f"{frame}/image"]]
+        assert pinhole["Pinhole:camera_xyz"] == [[[3, 2, 5]]]  # ViewCoordinates.RDF
+    images = {"/topics/kitti/image_00/compressed": "camera_00/image",
+              "/topics/kitti/image_02/compressed": "camera_02/image",
+              "/topics/camera/image/compressed": "camera/image"}
+    for entity, image_frame in images.items():
+        assert data[entity].static["CoordinateFrame:frame"] == [[image_frame]]
+    views = _blueprint_views(rrd)
+    cameras = {v["space_origin"]: v for v in views.values()
+               if v.get("class_identifier") == "2D"}
+    assert set(cameras) == set(images)
+    for entity, image_frame in images.items():
+        assert cameras[entity]["target_frame"] == image_frame
+        assert cameras[entity]["query"] == ["+ $origin", "+ /topics/lidar/points"]
+    (view3d,) = [v for v in views.values() if v.get("class_identifier") == "3D"]
+    assert view3d["query"] == ["+ /**", "- /topics/oxts/fix"]  # the images sit in 3D
