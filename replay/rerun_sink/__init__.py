@@ -46,7 +46,12 @@ Entity layout (``<topic>`` is the topic without its leading ``/``, each part esc
           ``topics/<topic>/range_m``;
         * Image → ``Image`` (``rgb8 bgr8 rgba8 bgra8 mono8 mono16 8UC1 8UC3``) or ``DepthImage``
           (``16UC1`` in mm, ``32FC1`` in m); CompressedImage → ``EncodedImage`` (jpeg/png);
-          images have no ``CoordinateFrame`` (they are 2D);
+          images are 2D: they get ``CoordinateFrame(<frame>/image)`` (static) once their frame
+          has a pinhole, else none;
+        * CameraInfo → a static ``Pinhole`` (K, or P's 3x3; resolution; RDF) at
+          ``tf/<frame>/pinhole``, ``parent_frame=<frame>``, ``child_frame=<frame>/image``, from
+          the frame's first CameraInfo: the camera's images and Detection2DArray boxes are
+          placed in that 2D frame, shown in 3D, and the camera's 2D view projects the clouds;
         * Imu → scalars ``topics/<topic>/angular_velocity_rad_s`` and
           ``topics/<topic>/linear_acceleration_m_s2`` (x, y, z);
         * Odometry and PoseStamped → ``Points3D`` (the position, a trail over time) and an
