@@ -44,3 +44,24 @@ def test_viewer_shows_the_tool_s_rrds_without_errors(tmp_path: Path, shipped_dir
                                       ("base_footprint", "odom"), ("odom", "map")):
                     assert parents[child] == parent
                 assert "stamp" not in shown.timelines  # sim-time stamps: on log_time
+
+
+def test_viewer_projects_a_kitti_raw_drive_s_cloud_on_its_cameras(tmp_path: Path) -> None:
+    """``view`` of a converted KITTI raw drive: the cameras' pinholes, the images in 3D and the
+    cloud in each camera's 2D view, with no error in the viewer."""
+    from test_convert_kitti_raw import make_drive
+
+    from replay.convert.kitti_raw import kitti_raw_to_mcap
+
+    drive = make_drive(tmp_path / "k", image_size=(1242, 375))
+    mcap = tmp_path / "drive.mcap"
+    kitti_raw_to_mcap(drive=drive, out_path=mcap)
+    rrd = tmp_path / "drive.rrd"
+    assert main(["view", str(mcap), "--rrd", str(rrd)]) == 0
+    with headless_viewer() as viewer:
+        shown = render(viewer, rrd, tmp_path / "drive.png")
+    assert shown.errors == []
+    parents = _edges(shown.graph)
+    for camera in ("camera_00", "camera_02", "camera"):
+        assert parents[f"{camera}/image"] == camera  # the pinhole, in the transform graph
+    assert parents["camera_02"] == "camera_00" and parents["camera_00"] == "lidar"
