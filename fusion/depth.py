@@ -233,6 +233,8 @@ class DepthToScanModule:
     name: ClassVar[str] = "depth_to_scan"
     inputs: ClassVar[tuple[str, ...]] = ("points", "lidar")
     optional_inputs: ClassVar[tuple[str, ...]] = ("lidar",)
+    frame_params: ClassVar[tuple[str, ...]] = ("target_frame", "fixed_frame")
+    """Parameters naming recording frames (checked against the recording before a run)."""
     outputs: ClassVar[tuple[str, ...]] = ("scan",)
     Params = DepthToScanParams
 

@@ -166,9 +166,12 @@ def run_pipeline_cli(
     artefacts: ArtefactCollector | None = None
     try:
         start_ns, end_ns = parse_time(start, recording), parse_time(end, recording)
+        from replay.name_check import check_pipeline_names
         from replay.tf_links import check_attach
 
-        check_attach(recording, attach)  # a frame name's typo before any output exists
+        # A topic's or a frame name's typo is one line before any output exists.
+        check_pipeline_names(pipeline, recording)
+        check_attach(recording, attach)
         if out is not None:
             prepare_dir(out)
         if rrd is not None or spawn or connect_url or serve_web:

@@ -81,12 +81,14 @@ def recording_frames(rec: Recording) -> set[str]:
     for topic in rec.topics:
         if topic.msgtype in TF_TYPES or not topic.count:
             continue
-        for msg in rec.messages(topics=[topic.name]):
-            header = getattr(msg.data, "header", None)
-            frame = normalize_frame(str(getattr(header, "frame_id", "") or ""))
-            if frame:
-                frames.add(frame)
-            break
+        try:
+            msg = next(iter(rec.messages(topics=[topic.name])), None)
+        except ReplayError:  # a type this process cannot decode names no frame here
+            continue
+        header = getattr(msg.data, "header", None) if msg is not None else None
+        frame = normalize_frame(str(getattr(header, "frame_id", "") or ""))
+        if frame:
+            frames.add(frame)
     return frames
 
 

@@ -35,9 +35,10 @@ from replay.config import pipeline_from_dict
 from replay.errors import OutputError
 from replay.outputs import exclusive, output_errors, prepare_dir
 from replay.palette import strategy_rgb
+from replay.progress import long_step
 from replay.runner import Runner
 
-__all__ = ["CompareSummary", "compare", "run_experiment"]
+__all__ = ["CompareSummary", "check_names", "compare", "run_experiment"]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -74,19 +75,63 @@ def run_experiment(
     strategies: Sequence[str] | None = None,
     on_result: Callable[[Job, Path], None] | None = None,
     progress: Callable[[str], None] | None = None,
+    names_checked: bool = False,
 ) -> CompareSummary:
-    """Run every missing (recording, strategy) job, write results and the combined ``.rrd``."""
+    """Run every missing (recording, strategy) job, write results and the combined ``.rrd``.
+
+    Every topic and frame of every strategy is checked against every recording first
+    (:func:`check_names`; skipped when ``names_checked``): a missing one stops the run before
+    anything is written."""
     if executor not in EXECUTORS:
         raise MetricsError(f"unknown executor {executor!r} (allowed: {', '.join(EXECUTORS)})")
     if jobs < 1:
         raise MetricsError("--jobs must be at least 1")
     t0 = time.perf_counter()
+    if not names_checked:
+        check_names(config, strategies=strategies)
     _prepare(out_dir)
     with exclusive(out_dir, "compare"), output_errors(out_dir):
         return _run_locked(config, out_dir, t0=t0, jobs=jobs, executor=executor,
                            ray_address=ray_address, force=force, rrd=rrd,
                            max_frames=max_frames, strategies=strategies, on_result=on_result,
                            progress=progress)
+
+
+def check_names(config: ExperimentConfig, *, strategies: Sequence[str] | None = None) -> None:
+    """Every topic and frame each strategy's pipeline names, checked against each recording
+    (:func:`replay.name_check.check_pipeline_names`) before any job runs: one
+    :class:`~replay.errors.ConfigError` naming the experiment file, the strategy's key, the
+    name, the recording and its closest names."""
+    from replay.errors import FusionReplayError
+    from replay.name_check import check_pipeline_names
+    from replay.sources import open_recording
+
+    chosen = [config.strategy(s) for s in strategies] if strategies else list(config.strategies)
+    for path in config.recordings:
+        pipelines = []
+        for s in chosen:
+            doc = copy.deepcopy(dict(s.pipeline))
+            doc["pipeline"] = {**doc["pipeline"], "name": s.name, "recordings": [str(path)]}
+            doc["outputs"] = {"log_raw": False}
+            try:
+                pipelines.append((s.name, pipeline_from_dict(doc, source=config.source)))
+            except FusionReplayError as err:
+                raise MetricsError(f"{config.source}: strategies.{s.name}: {err}") from err
+        rec = open_recording([path], msg_paths=pipelines[0][1].msg_paths if pipelines else ())
+        try:
+            for name, pipeline in pipelines:
+                check_pipeline_names(pipeline, rec, label=str(path), key=_strategy_key(name))
+        finally:
+            rec.close()
+
+
+def _strategy_key(strategy: str) -> Callable[[str], str]:
+    """A pipeline key as the experiment file's strategy (its resolved pipeline) names it."""
+
+    def key(pipeline_key: str) -> str:
+        return f"strategies.{strategy} (pipeline {pipeline_key})"
+
+    return key
 
 
 def _prepare(out_dir: Path) -> None:
@@ -139,8 +184,17 @@ def _run_locked(
         if on_result is not None:
             on_result(job, final)
 
-    execute(todo, executor=executor, n_jobs=jobs, ray_address=ray_address,
-             on_output=on_output)
+    with long_step("compare: strategies", total=len(todo), unit="job",
+                   wanted=progress is not None and bool(todo)) as bar:
+
+        def on_job(out: JobOutput) -> None:
+            on_output(out)
+            bar.update(1)
+
+        execute(todo, executor=executor, n_jobs=jobs, ray_address=ray_address,
+                on_output=on_job)
+    if todo:
+        say(f"{len(todo)} jobs finished: results in {out_dir / 'results'}")
     result_dirs = tuple(finals[(j.recording_sha256, j.strategy, j.config_sha256)]
                         for j in planned)
     listing = {
@@ -303,13 +357,14 @@ def compare(experiment: Path, out_dir: Path, jobs: int, executor: str, ray_addre
     def say(msg: str) -> None:
         click.echo(msg, err=True)
 
+    check_names(config, strategies=strategies or None)  # before anything is written
     _prepare(out_dir)
     # One lock over the run and its report (re-entrant: run_experiment takes it too).
     with exclusive(out_dir, "compare"), output_errors(out_dir):
         summary = run_experiment(config, out_dir, jobs=jobs, executor=executor,
                                  ray_address=ray_address, force=force, rrd=not no_rrd,
                                  max_frames=max_frames, strategies=strategies or None,
-                                 progress=say)
+                                 progress=say, names_checked=True)
         say(f"{len(summary.computed)} computed, {len(summary.cached)} cached in "
             f"{summary.wall_s:.1f} s")
         if not no_report:
