@@ -1,7 +1,7 @@
 """Every name a pipeline gives, checked against a recording before any work starts.
 
 A pipeline binds topics (its streams, ``[inputs.*]`` field-mapped topics, ground-truth topics,
-TF topics given in ``[tf] topics``) and names frames (``[[tf.static]]`` parents and children,
+``[tf] topics``) and names frames (``[[tf.static]]`` parents and children,
 module parameters that name a recording frame: those a module class lists in its
 ``frame_params``). :func:`check_pipeline_names` checks them all against one recording and
 raises one :class:`~replay.errors.ConfigError` naming the file, the key, the name, the recording
@@ -20,11 +20,7 @@ from replay.errors import ConfigError
 from replay.sources import Recording
 from replay.tf import normalize_frame
 
-__all__ = ["DEFAULT_TF_TOPICS", "check_pipeline_names", "closest", "frame_names", "topic_names"]
-
-DEFAULT_TF_TOPICS = ("/tf", "/tf_static")
-"""``[tf] topics`` when the file gives none: a recording without TF is not an error then."""
-
+__all__ = ["check_pipeline_names", "closest", "frame_names", "topic_names"]
 
 def closest(name: str, candidates: Iterable[str], *, n: int = 3) -> str:
     """``closest: a, b`` (difflib), or a few of the candidates when none is close."""
@@ -47,9 +43,7 @@ def topic_names(config: PipelineConfig) -> Iterator[tuple[str, str, str]]:
         yield f"{table}.{spec.name}.topic", spec.topic, what
     for name, topic in config.ground_truth.items():
         yield f"ground_truth.{name}", topic, "ground-truth topic"
-    if tuple(config.tf_topics) != DEFAULT_TF_TOPICS:
-        for i, topic in enumerate(config.tf_topics):
-            yield f"tf.topics[{i}]", topic, "TF topic"
+
 
 
 def frame_names(config: PipelineConfig) -> Iterator[tuple[str, str]]:
@@ -87,6 +81,7 @@ def check_pipeline_names(
         if topic not in present:
             raise ConfigError(where, rekey(k), f"{what} {topic!r} is not in {rec} "
                                                f"({closest(topic, topics)})")
+    _check_tf_topics(config, recording, where=where, rec=rec, rekey=rekey)
     statics = [(normalize_frame(t.parent), normalize_frame(t.child))
                for t in (*config.static_transforms, *config.calibration_transforms)]
     wanted = list(frame_names(config))
@@ -114,3 +109,20 @@ def check_pipeline_names(
         if frame not in known:
             raise ConfigError(where, rekey(k), f"frame {frame!r} is not in {rec} "
                                                f"({closest(frame, known)})")
+
+
+def _check_tf_topics(config: PipelineConfig, recording: Recording, *, where: str, rec: str,
+                     rekey: Callable[[str], str]) -> None:
+    """``[tf] topics`` are read where the recording has them (files list ``/tf`` and
+    ``/tf_static`` for recordings with static TF only), so a listed topic the recording lacks
+    is an error only when it looks like a typo: close to a TF topic of the recording that the
+    list leaves out."""
+    from replay.tf_links import tf_topics_of
+
+    listed = set(config.tf_topics)
+    present = {t.name for t in recording.topics}
+    unlisted = [t for t in tf_topics_of(recording) if t not in listed]
+    for i, topic in enumerate(config.tf_topics):
+        if topic not in present and difflib.get_close_matches(topic, unlisted, n=1, cutoff=0.6):
+            raise ConfigError(where, rekey(f"tf.topics[{i}]"),
+                              f"TF topic {topic!r} is not in {rec} ({closest(topic, unlisted)})")

@@ -94,6 +94,18 @@ class Progress:
         sys.stderr.write(f"fusion-replay: {self.desc}: {done}, {elapsed:.0f} s{extra}\n")
         sys.stderr.flush()
 
+    @contextmanager
+    def external(self) -> Iterator[None]:
+        """Lines written meanwhile (a per-item line on stderr) go above the bar, not through
+        it."""
+        if self._bar is None:
+            yield
+            return
+        from tqdm import tqdm
+
+        with tqdm.external_write_mode(file=sys.stderr):
+            yield
+
     def close(self) -> None:
         if self._bar is not None:
             self._bar.close()

@@ -188,7 +188,8 @@ def _run_locked(
                    wanted=progress is not None and bool(todo)) as bar:
 
         def on_job(out: JobOutput) -> None:
-            on_output(out)
+            with bar.external():
+                on_output(out)
             bar.update(1)
 
         execute(todo, executor=executor, n_jobs=jobs, ray_address=ray_address,
