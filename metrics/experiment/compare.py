@@ -31,7 +31,7 @@ from metrics.results import (
     result_dir,
     write_result_atomic,
 )
-from replay.config import pipeline_from_dict
+from replay.config import PipelineConfig, pipeline_from_dict
 from replay.errors import OutputError
 from replay.outputs import exclusive, output_errors, prepare_dir
 from replay.palette import strategy_rgb
@@ -120,15 +120,25 @@ def check_names(config: ExperimentConfig, *, strategies: Sequence[str] | None = 
         rec = open_recording([path], msg_paths=pipelines[0][1].msg_paths if pipelines else ())
         try:
             for name, pipeline in pipelines:
-                check_pipeline_names(pipeline, rec, label=str(path), key=_strategy_key(name))
+                check_pipeline_names(pipeline, rec, label=str(path),
+                                     key=_strategy_key(config, name, pipeline))
         finally:
             rec.close()
 
 
-def _strategy_key(strategy: str) -> Callable[[str], str]:
-    """A pipeline key as the experiment file's strategy (its resolved pipeline) names it."""
+def _strategy_key(config: ExperimentConfig, strategy: str,
+                  pipeline: PipelineConfig) -> Callable[[str], str]:
+    """A key of the strategy's resolved pipeline as the experiment file names it: a shared
+    stream's (``pipeline.streams.NAME.topic``, ``ground_truth.NAME``) where the strategy keeps
+    it, else ``strategies.NAME (pipeline KEY)``."""
 
     def key(pipeline_key: str) -> str:
+        table, _, rest = pipeline_key.partition(".")
+        name, _, field_name = rest.rpartition(".")
+        shared = config.stream_keys.get(name)
+        if (table in ("streams", "inputs") and field_name == "topic" and shared is not None
+                and pipeline.stream(name).topic == shared[1]):
+            return shared[0]
         return f"strategies.{strategy} (pipeline {pipeline_key})"
 
     return key

@@ -148,6 +148,9 @@ class ExperimentConfig:
     strategies: tuple[StrategySpec, ...]
     metrics: tuple[MetricSpec, ...]
     masks: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    stream_keys: Mapping[str, tuple[str, str]] = field(default_factory=dict)
+    """Each shared stream's (key of its topic in the file, topic): ``pipeline.streams.NAME.topic``,
+    ``pipeline.inputs.NAME.topic`` or ``ground_truth.NAME``, for messages about it."""
     seed: int = 0
     max_frames: int = 0
     bootstrap_resamples: int = 1000
@@ -371,6 +374,8 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
     _check_keys(source, "pipeline", shared, ("driver", "sync", "streams", "inputs", "tf",
                                             "msg_path"))
     shared = copy.deepcopy(shared)
+    stream_keys = {str(k): (f"pipeline.streams.{k}.topic", str(v.get("topic")))
+                   for k, v in shared.get("streams", {}).items() if isinstance(v, dict)}
     inputs = _table(source, "pipeline.inputs", shared.pop("inputs", {}))
     for iname, idoc in inputs.items():  # mapped streams (replay.field_map)
         itab = _table(source, f"pipeline.inputs.{iname}", idoc)
@@ -380,6 +385,7 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
             **{k: itab[k] for k in ("topic", "clock", "offset_ms") if k in itab},
             "map": {k: v for k, v in itab.items() if k not in ("topic", "clock", "offset_ms")}}
         shared.setdefault("streams", {})[iname] = mapped
+        stream_keys[iname] = (f"pipeline.inputs.{iname}.topic", str(mapped.get("topic")))
     msg_path = shared.pop("msg_path", None)
     if msg_path is not None:
         items = [msg_path] if isinstance(msg_path, str) else msg_path
@@ -394,6 +400,7 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
         if not isinstance(topic, str):
             raise ExperimentError(source, f"ground_truth.{gname}", "must be a topic")
         shared["streams"].setdefault(gname, {"topic": topic})
+        stream_keys.setdefault(gname, (f"ground_truth.{gname}", topic))
 
     masks = _table(source, "masks", top.get("masks", {}))
     for mname, mdoc in masks.items():
@@ -505,7 +512,8 @@ def experiment_from_dict(doc: Mapping[str, Any], *, source: str = "<dict>",
     return ExperimentConfig(
         source=source, name=str(name), base_dir=base, recordings=recordings,
         strategies=tuple(built[s] for s in order), metrics=tuple(metrics),
-        masks={k: dict(v) for k, v in masks.items()}, seed=seed, max_frames=max_frames,
+        masks={k: dict(v) for k, v in masks.items()}, stream_keys=stream_keys, seed=seed,
+        max_frames=max_frames,
         bootstrap_resamples=resamples, confidence=confidence, references=references,
         roles=dict(roles.role), tags=dict(roles.tags), report=report,
     )

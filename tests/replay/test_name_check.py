@@ -111,6 +111,13 @@ def test_compare_checks_every_strategy_before_any_job(
     assert f"{toml}: strategies.sonar (pipeline streams.sonar.topic):" in err
     assert "'/sonar/lfet'" in err and str(recording) in err and "/sonar/left" in err
     assert not out.exists()  # not even the lidar strategy ran
+    bad_truth = EXPERIMENT.format(rec=recording).replace('"/ground_truth/scan"',
+                                                         '"/ground_truth/scna"')
+    toml.write_text(bad_truth)
+    assert main(["compare", str(toml), "--out", str(out), "--no-report"]) == 2
+    err = capsys.readouterr().err  # a shared stream: its key in the experiment file
+    assert f"{toml}: ground_truth.truth: topic '/ground_truth/scna'" in err
+    assert "closest: /ground_truth/scan" in err and not out.exists()
 
 
 def test_compare_shows_progress_of_its_jobs(
