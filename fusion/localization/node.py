@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fusion.errors import FusionError
 from fusion.localization.filters import Ekf, FilterBase, Measurement, Ukf
 from fusion.localization.geometry import F64
 from fusion.localization.measurements import FrameLookup, Merger, Preparer, is_unset
@@ -184,71 +185,125 @@ class LocalizationNode:
 
     def receive(self, sensor: SensorConfig, msg: object) -> None:
         """A message of ``sensor``'s topic arrives (odometry, IMU, pose or twist)."""
+        masks = self.masks[sensor.name]
+        if not masks:
+            self.counts.received += 1
+            return
+        header = msg.header  # type: ignore[attr-defined]
+        stamp = _stamp_ns(header)
+        frame = str(header.frame_id)
+        if sensor.kind == "imu":
+            self.receive_imu(
+                sensor, stamp_ns=stamp, frame_id=frame,
+                orientation_xyzw=_xyzw(msg.orientation),  # type: ignore[attr-defined]
+                orientation_covariance=np.asarray(msg.orientation_covariance, dtype=np.float64),  # type: ignore[attr-defined]
+                angular_velocity=_xyz(msg.angular_velocity),  # type: ignore[attr-defined]
+                angular_velocity_covariance=np.asarray(msg.angular_velocity_covariance,  # type: ignore[attr-defined]
+                                                       dtype=np.float64),
+                linear_acceleration=_xyz(msg.linear_acceleration),  # type: ignore[attr-defined]
+                linear_acceleration_covariance=np.asarray(msg.linear_acceleration_covariance,  # type: ignore[attr-defined]
+                                                          dtype=np.float64),
+            )
+            return
+        position = quat = linear = angular = None
+        pose_cov = twist_cov = None
+        if "pose" in masks:
+            pwc = msg.pose  # type: ignore[attr-defined]
+            pose_cov = np.asarray(pwc.covariance, dtype=np.float64)
+            position = _xyz(pwc.pose.position)
+            quat = _xyzw(pwc.pose.orientation)
+        if "twist" in masks:
+            twc = msg.twist  # type: ignore[attr-defined]
+            twist_cov = np.asarray(twc.covariance, dtype=np.float64)
+            linear = _xyz(twc.twist.linear)
+            angular = _xyz(twc.twist.angular)
+        self.receive_pose_twist(
+            sensor, stamp_ns=stamp, frame_id=frame,
+            child_frame_id=str(getattr(msg, "child_frame_id", "")),
+            position_m=position, orientation_xyzw=quat, pose_covariance=pose_cov,
+            linear_m_s=linear, angular_rad_s=angular, twist_covariance=twist_cov,
+        )
+
+    def receive_pose_twist(
+        self, sensor: SensorConfig, *, stamp_ns: int, frame_id: str, child_frame_id: str,
+        position_m: tuple[float, float, float] | None,
+        orientation_xyzw: tuple[float, float, float, float] | None,
+        pose_covariance: F64 | None, linear_m_s: tuple[float, float, float] | None,
+        angular_rad_s: tuple[float, float, float] | None, twist_covariance: F64 | None,
+    ) -> None:
+        """An odometry, pose or twist message arrives as its values (the header's frames as
+        sent; the pose and twist parts may be ``None`` where ``sensor`` does not use them)."""
         self.counts.received += 1
         masks = self.masks[sensor.name]
         if not masks:
             return
-        header = msg.header  # type: ignore[attr-defined]
-        stamp = _stamp_ns(header)
-        frame = str(header.frame_id).lstrip("/")
+        frame = frame_id.lstrip("/")
         rates = self.filter.state[9:12].copy()
-        if sensor.kind == "imu":
-            self._receive_imu(sensor, msg, masks, stamp, frame, rates)
-        else:
-            self._receive_pose_twist(sensor, msg, masks, stamp, frame, rates)
-        self._end_message()
-
-    def _receive_pose_twist(self, sensor: SensorConfig, msg: object, masks: dict[str, F64],
-                            stamp: int, frame: str, rates: F64) -> None:
         prep = self.preparer
         if "pose" in masks:
-            pwc = msg.pose  # type: ignore[attr-defined]
-            cov = np.asarray(pwc.covariance, dtype=np.float64)
+            cov = pose_covariance
+            if cov is None or position_m is None or orientation_xyzw is None:
+                raise FusionError(f"{sensor.name}: a pose part is needed and was not given")
             if not np.isfinite(cov).all():
                 self.counts.bad_covariance += 1
             else:
-                child = str(getattr(msg, "child_frame_id", "")).lstrip("/")
+                child = child_frame_id.lstrip("/")
                 source = child if (sensor.pose_use_child_frame and child) else (
                     self.config.base_link_frame)
                 self._enqueue(prep.pose(
-                    topic=f"{sensor.name}_pose", stamp_ns=stamp, frame_id=frame,
-                    position=_xyz(pwc.pose.position), quat_xyzw=_xyzw(pwc.pose.orientation),
+                    topic=f"{sensor.name}_pose", stamp_ns=stamp_ns, frame_id=frame,
+                    position=position_m, quat_xyzw=orientation_xyzw,
                     covariance36=cov, mask=masks["pose"], target_frame=self.config.world,
                     source_frame=source, differential=sensor.differential,
                     relative=sensor.relative,
                     threshold=sensor.pose_rejection_threshold, state_body_rates=rates,
                 ))
         if "twist" in masks:
-            twc = msg.twist  # type: ignore[attr-defined]
-            cov = np.asarray(twc.covariance, dtype=np.float64)
+            cov = twist_covariance
+            if cov is None or linear_m_s is None or angular_rad_s is None:
+                raise FusionError(f"{sensor.name}: a twist part is needed and was not given")
             if not np.isfinite(cov).all():
                 self.counts.bad_covariance += 1
+                self._end_message()
                 return
             twist_frame = frame
             if sensor.kind == "odom":
-                twist_frame = str(getattr(msg, "child_frame_id", "")).lstrip("/")
+                twist_frame = child_frame_id.lstrip("/")
             self._enqueue(prep.twist(
-                topic=f"{sensor.name}_twist", stamp_ns=stamp, frame_id=twist_frame,
-                linear=_xyz(twc.twist.linear), angular=_xyz(twc.twist.angular),
+                topic=f"{sensor.name}_twist", stamp_ns=stamp_ns, frame_id=twist_frame,
+                linear=linear_m_s, angular=angular_rad_s,
                 covariance36=cov, mask=masks["twist"], target_frame=self.config.base_link_frame,
                 threshold=sensor.twist_rejection_threshold, state_body_rates=rates,
             ))
+        self._end_message()
 
-    def _receive_imu(self, sensor: SensorConfig, msg: object, masks: dict[str, F64],
-                     stamp: int, frame: str, rates: F64) -> None:
+    def receive_imu(
+        self, sensor: SensorConfig, *, stamp_ns: int, frame_id: str,
+        orientation_xyzw: tuple[float, float, float, float], orientation_covariance: F64,
+        angular_velocity: tuple[float, float, float], angular_velocity_covariance: F64,
+        linear_acceleration: tuple[float, float, float],
+        linear_acceleration_covariance: F64,
+    ) -> None:
+        """An IMU message arrives as its values (rad/s, m/s², the header's frame as sent)."""
+        self.counts.received += 1
+        masks = self.masks[sensor.name]
+        if not masks:
+            return
+        frame = frame_id.lstrip("/")
+        rates = self.filter.state[9:12].copy()
         prep = self.preparer
         base = self.config.base_link_frame
-        ori_cov = np.asarray(msg.orientation_covariance, dtype=np.float64)  # type: ignore[attr-defined]
-        gyro_cov = np.asarray(msg.angular_velocity_covariance, dtype=np.float64)  # type: ignore[attr-defined]
-        acc_cov = np.asarray(msg.linear_acceleration_covariance, dtype=np.float64)  # type: ignore[attr-defined]
-        orientation = _xyzw(msg.orientation)  # type: ignore[attr-defined]
+        ori_cov = orientation_covariance
+        gyro_cov = angular_velocity_covariance
+        acc_cov = linear_acceleration_covariance
+        orientation = orientation_xyzw
         has_orientation = not is_unset(ori_cov)
         if "pose" in masks and has_orientation:
             if not np.isfinite(ori_cov).all():
                 self.counts.bad_covariance += 1
             else:
                 self._enqueue(prep.imu_orientation(
-                    topic=f"{sensor.name}_pose", stamp_ns=stamp, frame_id=frame,
+                    topic=f"{sensor.name}_pose", stamp_ns=stamp_ns, frame_id=frame,
                     quat_xyzw=orientation, covariance9=ori_cov, mask=masks["pose"],
                     differential=sensor.differential, relative=sensor.relative,
                     threshold=sensor.pose_rejection_threshold, state_body_rates=rates,
@@ -259,8 +314,8 @@ class LocalizationNode:
             else:
                 cov = self._gyro_covariance(gyro_cov)
                 self._enqueue(prep.twist(
-                    topic=f"{sensor.name}_twist", stamp_ns=stamp, frame_id=frame,
-                    linear=(0.0, 0.0, 0.0), angular=_xyz(msg.angular_velocity),  # type: ignore[attr-defined]
+                    topic=f"{sensor.name}_twist", stamp_ns=stamp_ns, frame_id=frame,
+                    linear=(0.0, 0.0, 0.0), angular=angular_velocity,
                     covariance36=cov, mask=masks["twist"], target_frame=base,
                     threshold=sensor.twist_rejection_threshold, state_body_rates=rates,
                 ))
@@ -269,8 +324,8 @@ class LocalizationNode:
                 self.counts.bad_covariance += 1
             else:
                 self._enqueue(prep.acceleration(
-                    topic=f"{sensor.name}_acceleration", stamp_ns=stamp, frame_id=frame,
-                    linear=_xyz(msg.linear_acceleration),  # type: ignore[attr-defined]
+                    topic=f"{sensor.name}_acceleration", stamp_ns=stamp_ns, frame_id=frame,
+                    linear=linear_acceleration,
                     covariance9=acc_cov,
                     orientation_xyzw=orientation if has_orientation else None,
                     mask=masks["acceleration"], relative=sensor.relative,
@@ -278,6 +333,7 @@ class LocalizationNode:
                     threshold=sensor.linear_acceleration_rejection_threshold,
                     state=self.filter.state, angular_acceleration=self.angular_acceleration,
                 ))
+        self._end_message()
 
     def _gyro_covariance(self, gyro_cov: F64) -> F64:
         """The 36-entry twist covariance of an IMU's 3×3 angular velocity covariance (kept per

@@ -4,10 +4,12 @@ ticking on the recording's clock, every published estimate handed back."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from fusion.errors import FusionError
 from fusion.localization.geometry import rot_from_quat
@@ -15,6 +17,8 @@ from fusion.localization.measurements import RigidTransform
 from fusion.localization.node import FilteredState, LocalizationNode
 from fusion.localization.params import LocalizationConfig, SensorConfig
 from replay.errors import TransformError
+from replay.sources.base import Message
+from replay.sources.columns import Columns
 from replay.sources.recording import Recording
 from replay.tf import StaticTransform, TransformBuffer
 
@@ -135,6 +139,138 @@ class _Lookup:
         return found
 
 
+_KIND_OF = {w.replace("/msg/", "/"): kind for kind, ws in MSGTYPES.items() for w in ws}
+
+
+def _column_order(recording: Recording, topics: list[str], tf_topics: list[str],
+                  end_ns: int | None) -> npt.NDArray[np.int64] | None:
+    """For every message of ``messages([*topics, *tf_topics])``, the index of its topic in
+    that list, from the recording's index; ``None`` where the input topics cannot be read as
+    columns (JSON/protobuf, a type without a columnar plan, an unknown message order)."""
+    if not topics:
+        return None
+    for name in topics:
+        msgtype = recording.topic(name).msgtype.replace("/msg/", "/")
+        if msgtype not in _KIND_OF or not recording.reads_columns(name):
+            return None
+    every = [*topics, *tf_topics]
+    ranks = recording.message_ranks(every, None, end_ns)
+    if ranks is None:
+        return None
+    total = sum(len(r) for r in ranks.values())
+    source = np.full(total, -1, np.int64)
+    for i, name in enumerate(every):
+        source[ranks[name]] = i
+    if (source < 0).any():
+        return None
+    return source
+
+
+class _Row:
+    """One message of a columnar batch, as the values the node takes."""
+
+    __slots__ = ("imu", "log_time_ns", "orientation_xyzw", "position_m", "stamp_ns", "values")
+
+    def __init__(self, *, imu: bool, log_time_ns: int, stamp_ns: int, values: tuple[Any, ...],
+                 position_m: tuple[float, float, float] | None,
+                 orientation_xyzw: tuple[float, float, float, float] | None) -> None:
+        self.imu = imu
+        self.log_time_ns = log_time_ns
+        self.stamp_ns = stamp_ns
+        self.values = values
+        self.position_m = position_m
+        self.orientation_xyzw = orientation_xyzw
+
+    def deliver(self, node: LocalizationNode, sensor: SensorConfig) -> None:
+        v = self.values
+        if self.imu:
+            node.receive_imu(sensor, stamp_ns=self.stamp_ns, frame_id=v[0],
+                             orientation_xyzw=v[1], orientation_covariance=v[2],
+                             angular_velocity=v[3], angular_velocity_covariance=v[4],
+                             linear_acceleration=v[5], linear_acceleration_covariance=v[6])
+        else:
+            node.receive_pose_twist(sensor, stamp_ns=self.stamp_ns, frame_id=v[0],
+                                    child_frame_id=v[1], position_m=self.position_m,
+                                    orientation_xyzw=self.orientation_xyzw,
+                                    pose_covariance=v[2], linear_m_s=v[3], angular_rad_s=v[4],
+                                    twist_covariance=v[5])
+
+
+def _f64(cols: Columns, path: str) -> npt.NDArray[np.float64]:
+    return np.asarray(cols[path], dtype=np.float64)
+
+
+def _vectors(cols: Columns, path: str, axes: str) -> list[Any]:
+    """The rows of the columns ``path.x``, ``path.y``, ... as tuples of floats."""
+    return list(zip(*(_f64(cols, f"{path}.{a}").tolist() for a in axes), strict=True))
+
+
+def _rows(cols: Columns, kind: str) -> list[_Row]:
+    """A batch's messages as :class:`_Row` (columns read once per batch, no message objects;
+    covariances are rows of the batch's array)."""
+    n = len(cols)
+    times = cols.log_time_ns.tolist()
+    stamps = cols.stamp_ns.tolist()
+    frames = cols["header.frame_id"].to_list()
+    if kind == "imu":
+        quats = _vectors(cols, "orientation", "xyzw")
+        ori = _f64(cols, "orientation_covariance")
+        gyro = _vectors(cols, "angular_velocity", "xyz")
+        gyro_cov = _f64(cols, "angular_velocity_covariance")
+        acc = _vectors(cols, "linear_acceleration", "xyz")
+        acc_cov = _f64(cols, "linear_acceleration_covariance")
+        return [_Row(imu=True, log_time_ns=times[i], stamp_ns=stamps[i], position_m=None,
+                     orientation_xyzw=None,
+                     values=(frames[i], quats[i], ori[i], gyro[i], gyro_cov[i], acc[i],
+                             acc_cov[i]))
+                for i in range(n)]
+    children = cols["child_frame_id"].to_list() if kind == "odom" else [""] * n
+    none: list[Any] = [None] * n
+    positions, quats, pose_cov = none, none, none
+    linear, angular, twist_cov = none, none, none
+    if kind in ("odom", "pose"):
+        positions = _vectors(cols, "pose.pose.position", "xyz")
+        quats = _vectors(cols, "pose.pose.orientation", "xyzw")
+        pose_cov = list(_f64(cols, "pose.covariance"))
+    if kind in ("odom", "twist"):
+        linear = _vectors(cols, "twist.twist.linear", "xyz")
+        angular = _vectors(cols, "twist.twist.angular", "xyz")
+        twist_cov = list(_f64(cols, "twist.covariance"))
+    return [_Row(imu=False, log_time_ns=times[i], stamp_ns=stamps[i], position_m=positions[i],
+                 orientation_xyzw=quats[i],
+                 values=(frames[i], children[i], pose_cov[i], linear[i], angular[i],
+                         twist_cov[i]))
+            for i in range(n)]
+
+
+def _column_events(
+    recording: Recording, topics: list[str], tf_topics: list[str],
+    order: npt.NDArray[np.int64], end_ns: int | None,
+) -> Iterator[tuple[int, str, Message | None, _Row | None]]:
+    """The input topics' messages from their columnar batches and the TF topics' message by
+    message, in the order ``order`` gives (that of :meth:`Recording.messages`)."""
+    kinds = [_KIND_OF[recording.topic(t).msgtype.replace("/msg/", "/")] for t in topics]
+    batches = [recording.batches(t, None, end_ns) for t in topics]
+    pending: list[list[_Row]] = [[] for _ in topics]
+    at = [0] * len(topics)
+    tf_messages = recording.messages(tf_topics, end=end_ns) if tf_topics else iter(())
+    count = len(topics)
+    for index in order.tolist():
+        if index >= count:
+            msg = next(tf_messages)
+            yield msg.log_time_ns, msg.topic, msg, None
+            continue
+        rows = pending[index]
+        j = at[index]
+        if j == len(rows):
+            cols = next(batches[index])
+            rows = pending[index] = _rows(cols, kinds[index])
+            j = 0
+        at[index] = j + 1
+        row = rows[j]
+        yield row.log_time_ns, topics[index], None, row
+
+
 def localize_recording(
     recording: Recording,
     config: LocalizationConfig,
@@ -143,9 +279,16 @@ def localize_recording(
     tf_topics: Sequence[str] = ("/tf", "/tf_static"),
     on_progress: Callable[[int], None] | None = None,
     end_ns: int | None = None,
+    columns: bool = True,
 ) -> LocalizeResult:
     """Replay ``recording`` (up to log time ``end_ns``, exclusive) through a node built from
-    ``config``; returns what it published."""
+    ``config``; returns what it published.
+
+    With ``columns`` (the default) the input topics are read as columnar batches where the
+    recording can (:meth:`~replay.sources.recording.Recording.batches`: ROS1 and CDR topics
+    whose message order the index tells), merged with the TF topics in exactly the order of
+    :meth:`~replay.sources.recording.Recording.messages`; else, and for other recordings,
+    message by message. Both give the same result."""
     buffer = TransformBuffer(static=static_transforms, extrapolation_tolerance_ns=10**18)
     lookup = _Lookup(buffer)
     node = LocalizationNode(config, lookup)
@@ -163,8 +306,14 @@ def localize_recording(
     next_tick = 0
     first_ns: int | None = None
     last_ns = 0
-    for msg in recording.messages([*by_topic, *tf_wanted], end=end_ns):
-        t = msg.log_time_ns
+    events: Iterator[tuple[int, str, Message | None, _Row | None]]
+    order = _column_order(recording, [*by_topic], tf_wanted, end_ns) if columns else None
+    if order is None:
+        events = ((m.log_time_ns, m.topic, m, None)
+                  for m in recording.messages([*by_topic, *tf_wanted], end=end_ns))
+    else:
+        events = _column_events(recording, [*by_topic], tf_wanted, order, end_ns)
+    for t, topic, msg, row in events:
         if first_ns is None:
             first_ns = t
             next_tick = t + period_ns
@@ -174,22 +323,30 @@ def localize_recording(
                 states.append(out)
             next_tick += period_ns
         last_ns = t
-        if msg.topic in tf_wanted:
-            static = msg.topic.rstrip("/").endswith("tf_static")
+        if msg is not None and topic in tf_wanted:
+            static = topic.rstrip("/").endswith("tf_static")
             buffer.feed(msg, static=static)
             if not static:
                 lookup.dynamic = True
             continue
-        for sensor in by_topic[msg.topic]:
-            node.receive(sensor, msg.data)
-        odo = raw.get(msg.topic)
-        if odo is not None:
-            p = msg.data.pose.pose
-            odo.stamps_ns.append(msg.stamp_ns if msg.stamp_ns is not None else t)
-            odo.positions_m.append((float(p.position.x), float(p.position.y),
-                                    float(p.position.z)))
-            q = p.orientation
-            odo.rotations_xyzw.append((float(q.x), float(q.y), float(q.z), float(q.w)))
+        odo = raw.get(topic)
+        if msg is not None:
+            for sensor in by_topic[topic]:
+                node.receive(sensor, msg.data)
+            if odo is not None:
+                p = msg.data.pose.pose
+                odo.stamps_ns.append(msg.stamp_ns if msg.stamp_ns is not None else t)
+                odo.positions_m.append((float(p.position.x), float(p.position.y),
+                                        float(p.position.z)))
+                q = p.orientation
+                odo.rotations_xyzw.append((float(q.x), float(q.y), float(q.z), float(q.w)))
+        elif row is not None:
+            for sensor in by_topic[topic]:
+                row.deliver(node, sensor)
+            if odo is not None and row.position_m is not None and row.orientation_xyzw:
+                odo.stamps_ns.append(row.stamp_ns)
+                odo.positions_m.append(row.position_m)
+                odo.rotations_xyzw.append(row.orientation_xyzw)
         if on_progress is not None:
             on_progress(t)
     if first_ns is not None:

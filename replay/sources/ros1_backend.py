@@ -20,6 +20,7 @@ warning naming the file and the disagreement (damage found then still raises).
 from __future__ import annotations
 
 import contextlib
+import itertools
 import mmap
 import warnings
 from collections.abc import Iterator
@@ -32,6 +33,7 @@ import numpy.typing as npt
 from replay.errors import RecordingError, RecordingWarning
 from replay.progress import bytes_bar
 from replay.sources.base import BackendBase, Channel, RawItem, SalvageReport
+from replay.sources.columns import Batch
 from replay.sources.compression import KINDS, Prefix, decompress, decompress_prefix
 from replay.sources.files import file_size, open_binary
 from replay.sources.ros1_records import (
@@ -55,6 +57,19 @@ __all__ = ["ROS1_MAGIC", "Ros1Backend", "normalize_ros1_type"]
 _HINT = " (use --salvage to read every intact message)"
 _NO_INDEX = "the bag index is missing or damaged (the file was cut or never indexed)"
 I64 = npt.NDArray[np.int64]
+_MSG_FIELDS = {
+    "conn": [("conn_len", "<u4"), ("conn_name", "S5"), ("conn", "<u4")],
+    "op": [("op_len", "<u4"), ("op_name", "S3"), ("op", "u1")],
+    "time": [("time_len", "<u4"), ("time_name", "S5"), ("sec", "<u4"), ("nsec", "<u4")],
+}
+_MSG_HEADERS = [np.dtype([f for name in names for f in _MSG_FIELDS[name]])
+                for names in itertools.permutations(_MSG_FIELDS)]
+"""The headers rosbag writes for a message data record: its three fields in any order (C++
+rosbag sorts them by name, Python rosbag writes time, conn, op)."""
+_MSG_HEADER_BYTES = _MSG_HEADERS[0].itemsize
+_MSG_TEMPLATE: dict[str, object] = {"conn_len": 9, "conn_name": b"conn=", "op_len": 4,
+                                    "op_name": b"op=", "op": 2, "time_len": 13,
+                                    "time_name": b"time="}
 
 
 class _DisagreeError(DamageError):
@@ -302,6 +317,80 @@ class Ros1Backend(BackendBase):
             yield (channels[cid], time_ns, self._message_at(chunk_no, offset, cid, time_ns),
                    time_ns, 0)
 
+    def column_batches(
+        self, channel_ids: frozenset[int], start_ns: int | None, end_ns: int | None,
+    ) -> Iterator[Batch] | None:
+        """The messages on ``channel_ids`` in ``[start_ns, end_ns)`` as batches, in the order
+        of :meth:`raw_messages` (one batch per run of messages in one chunk, over the chunk's
+        decompressed bytes: no payload is copied); ``None`` when salvaging."""
+        if self._salvage is not None:
+            return None
+        keep = np.isin(self._conn_ids, np.fromiter(channel_ids, np.int64))
+        if start_ns is not None:
+            keep &= self._times >= start_ns
+        if end_ns is not None:
+            keep &= self._times < end_ns
+        return self._batches(self._times[keep], self._chunk_nos[keep], self._offsets[keep],
+                             self._conn_ids[keep])
+
+    def _batches(self, times: I64, chunk_nos: I64, offsets: I64, conns: I64) -> Iterator[Batch]:
+        n = len(times)
+        if not n:
+            return
+        bounds = [0, *(np.flatnonzero(np.diff(chunk_nos)) + 1).tolist(), n]
+        for a, b in itertools.pairwise(bounds):
+            yield self._chunk_batch(int(chunk_nos[a]), times[a:b], offsets[a:b], conns[a:b])
+
+    def _chunk_batch(self, chunk_no: int, times: I64, offsets: I64, conns: I64) -> Batch:
+        """Messages of one chunk: where a record has the header rosbag writes (``conn``,
+        ``op``, ``time``, in that order) matching the index, its data is located with array
+        operations; any other record is read (and checked) as :meth:`raw_messages` reads it."""
+        content = self._content(chunk_no)
+        u8 = np.frombuffer(content, np.uint8)
+        size = len(u8)
+        m = len(offsets)
+        header = _MSG_HEADER_BYTES
+        fits = offsets + 4 + header + 4 <= size
+        pos = np.where(fits, offsets, 0)
+        rows = u8[pos[:, None] + np.arange(4 + header + 4)]
+        raw = rows[:, 4 : 4 + header].copy()
+        matched = np.zeros(m, bool)
+        for layout in _MSG_HEADERS:
+            got = raw.view(layout).reshape(m)
+            expected = np.zeros(m, layout)
+            for name, value in _MSG_TEMPLATE.items():
+                expected[name] = value
+            expected["conn"] = conns
+            expected["sec"] = times // 1_000_000_000
+            expected["nsec"] = times % 1_000_000_000
+            matched |= got == expected
+        hlen = rows[:, :4].copy().view("<u4").reshape(m)
+        dlen = rows[:, 4 + header :].copy().view("<u4").reshape(m).astype(np.int64)
+        starts = offsets + 4 + header + 4
+        ends = starts + dlen
+        good = fits & (hlen == header) & matched & (ends <= size)
+        if not good.all():
+            starts, ends = starts.copy(), ends.copy()
+            for i in np.flatnonzero(~good).tolist():
+                starts[i], ends[i] = self._message_span(chunk_no, int(offsets[i]),
+                                                        int(conns[i]), int(times[i]))
+        return Batch(buf=content, starts=starts, ends=ends, log_time_ns=times)
+
+    def message_order(
+        self, channel_ids: frozenset[int], start_ns: int | None, end_ns: int | None,
+    ) -> tuple[I64, I64] | None:
+        """The connection of every message on ``channel_ids`` in ``[start_ns, end_ns)`` in the
+        order :meth:`raw_messages` yields them, and their log times, from the bag's index alone
+        (no chunk is read); ``None`` when salvaging (damaged chunks may lose messages)."""
+        if self._salvage is not None:
+            return None
+        keep = np.isin(self._conn_ids, np.fromiter(channel_ids, np.int64))
+        if start_ns is not None:
+            keep &= self._times >= start_ns
+        if end_ns is not None:
+            keep &= self._times < end_ns
+        return self._conn_ids[keep], self._times[keep]
+
     def _content(self, chunk_no: int) -> bytes | memoryview:
         """The decompressed records of a chunk (the last one read is kept)."""
         if self._cached[0] == chunk_no:
@@ -330,6 +419,13 @@ class Ros1Backend(BackendBase):
         return Prefix(whole, "", True)
 
     def _message_at(self, chunk_no: int, offset: int, cid: int, time_ns: int) -> memoryview:
+        start, end = self._message_span(chunk_no, offset, cid, time_ns)
+        return memoryview(self._content(chunk_no))[start:end]
+
+    def _message_span(self, chunk_no: int, offset: int, cid: int,
+                      time_ns: int) -> tuple[int, int]:
+        """Where the data of the message the index puts at ``offset`` lies in its chunk's
+        content (checked against the index)."""
         content = self._content(chunk_no)
         chunk = self._chunks[chunk_no]
         try:
@@ -345,7 +441,7 @@ class Ros1Backend(BackendBase):
                 self.path, f"chunk data byte {err.offset}: {err.reason}{_HINT}",
                 offset=chunk.start,
             ) from None
-        return memoryview(content)[rec.data : rec.end]
+        return rec.data, rec.end
 
     # -- salvage -------------------------------------------------------------------------------
 

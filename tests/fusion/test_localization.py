@@ -17,7 +17,7 @@ from fusion.localization.params import (
     config_from_mapping,
     read_params_file,
 )
-from fusion.localization.run import localize_recording, parse_static_tf
+from fusion.localization.run import _column_order, localize_recording, parse_static_tf
 from replay.cli import main
 from replay.sources import open_recording
 
@@ -74,6 +74,28 @@ def test_ukf_on_test1_bag_ends_inside_the_reference_tolerance(bag1: tuple[Path, 
     expected, tolerance = UKF_FINAL
     assert np.linalg.norm(np.array(result.final.position_m) - np.array(expected)) < tolerance
     assert not result.missing_tf and result.dropped_old == 0
+
+
+def test_columnar_and_per_message_reading_give_the_same_estimates(
+    bag1: tuple[Path, Path],
+) -> None:
+    bag, params = bag1
+    cfg = read_params_file(params / "test_ekf_localization_node_bag1.yaml").config
+    statics = [parse_static_tf(IMU_MOUNT)]
+    with open_recording(bag) as rec:
+        # test1.bag's inputs are read as columns (the default), in messages()' order.
+        order = _column_order(rec, [s.topic for s in cfg.sensors], [], None)
+        assert order is not None and len(order) == 15817
+        by_columns = localize_recording(rec, cfg, static_transforms=statics)
+        by_messages = localize_recording(rec, cfg, static_transforms=statics, columns=False)
+    assert len(by_columns.states) == len(by_messages.states) > 10000
+    for a, b in zip(by_columns.states, by_messages.states, strict=True):
+        assert a.stamp_ns == b.stamp_ns
+        assert np.array_equal(a.state, b.state) and np.array_equal(a.covariance, b.covariance)
+    assert by_columns.raw_odometry == by_messages.raw_odometry
+    for name in ("received", "measurements", "dropped_old", "bad_covariance", "rejected",
+                 "duration_s", "missing_tf"):
+        assert getattr(by_columns, name) == getattr(by_messages, name), name
 
 
 def test_without_the_imu_mounting_the_imu_is_dropped_and_said(
