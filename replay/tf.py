@@ -25,9 +25,9 @@ import numpy as np
 import numpy.typing as npt
 
 from replay.errors import TransformError
-from replay.products import Pose
 
 if TYPE_CHECKING:
+    from replay.products import Pose
     from replay.sources.base import Message
 
 __all__ = ["StaticTransform", "Transform", "TransformBuffer", "normalize_frame"]
