@@ -23,7 +23,7 @@ import contextlib
 import itertools
 import mmap
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -332,6 +332,38 @@ class Ros1Backend(BackendBase):
             keep &= self._times < end_ns
         return self._batches(self._times[keep], self._chunk_nos[keep], self._offsets[keep],
                              self._conn_ids[keep])
+
+    def grouped_column_batches(
+        self, groups: Sequence[frozenset[int]], start_ns: int | None, end_ns: int | None,
+    ) -> Iterator[tuple[int, Batch]] | None:
+        """:meth:`column_batches` of several connection groups (topics) at once, each chunk
+        decompressed once for all: (group index, batch), run by run of one chunk; each group's
+        batches in its order. ``None`` when salvaging."""
+        if self._salvage is not None:
+            return None
+        union = frozenset().union(*groups)
+        keep = np.isin(self._conn_ids, np.fromiter(union, np.int64))
+        if start_ns is not None:
+            keep &= self._times >= start_ns
+        if end_ns is not None:
+            keep &= self._times < end_ns
+        return self._grouped(list(groups), self._times[keep], self._chunk_nos[keep],
+                             self._offsets[keep], self._conn_ids[keep])
+
+    def _grouped(self, groups: list[frozenset[int]], times: I64, chunk_nos: I64, offsets: I64,
+                 conns: I64) -> Iterator[tuple[int, Batch]]:
+        n = len(times)
+        if not n:
+            return
+        members = [np.isin(conns, np.fromiter(ids, np.int64)) for ids in groups]
+        bounds = [0, *(np.flatnonzero(np.diff(chunk_nos)) + 1).tolist(), n]
+        for a, b in itertools.pairwise(bounds):
+            chunk_no = int(chunk_nos[a])
+            for index, member in enumerate(members):
+                mine = np.flatnonzero(member[a:b]) + a
+                if len(mine):
+                    yield index, self._chunk_batch(chunk_no, times[mine], offsets[mine],
+                                                   conns[mine])
 
     def _batches(self, times: I64, chunk_nos: I64, offsets: I64, conns: I64) -> Iterator[Batch]:
         n = len(times)

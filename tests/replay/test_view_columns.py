@@ -66,6 +66,15 @@ def test_columns_and_messages_make_the_same_rrd(shipped_dir: Path, tmp_path: Pat
     assert _same_rrd(tmp_path / "fast.rrd", tmp_path / "slow.rrd") > 5000
 
 
+def test_a_ros1_bag_by_columns_makes_the_same_rrd(shared_dir: Path, tmp_path: Path) -> None:
+    # ROS1 bags give their message order and batches from the bag's index (bz2 chunks here).
+    path = shared_dir / "ros1" / "robot_localization_test1.bag"
+    fast = _view(path, tmp_path / "fast.rrd", columnar=True)
+    slow = _view(path, tmp_path / "slow.rrd", columnar=False)
+    assert fast.split(" into ")[0] == slow.split(" into ")[0]
+    assert _same_rrd(tmp_path / "fast.rrd", tmp_path / "slow.rrd") > 60000
+
+
 def test_every_columnar_type_and_a_time_range(tmp_path: Path) -> None:
     path = tmp_path / "all.mcap"
     _write_all_types(path, ros1=False)
