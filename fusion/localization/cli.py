@@ -64,6 +64,7 @@ def localize(recordings: Sequence[Path], params_path: Path, filter_type: str | N
     rec = open_recording(list(recordings))
     with rec:
         label = " + ".join(p.name for p in rec.paths)
+        input_has_tf = any(t.name == "/tf" for t in rec.topics)
         check_topics(rec, config, label=label)
         prepare_dir(out_dir)
         if rrd is not None:
@@ -129,6 +130,10 @@ def localize(recordings: Sequence[Path], params_path: Path, filter_type: str | N
 
         with open_recording([*recordings, out_dir / "filtered.mcap"]) as both:
             topics = [*result.raw_odometry, FILTERED_TOPIC]
+            if not input_has_tf:
+                # the fused odom -> base_link places the base (and the sensors under it) in the
+                # 3D view; where the input has its own /tf, that tree is the recording's
+                topics.append("/tf")
             view_recording(both, topics=topics, rrd_path=rrd, progress=True,
                            attach=statics, timeline="log")
     speed = result.duration_s / elapsed if elapsed > 0 else float("inf")

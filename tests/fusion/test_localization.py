@@ -42,9 +42,15 @@ def test_ekf_on_test1_bag_ends_inside_the_reference_tolerance(
     out = tmp_path / "ekf"
     code = main(["localize", str(bag), "--params",
                  str(params / "test_ekf_localization_node_bag1.yaml"),
-                 "--static-tf", IMU_MOUNT, "--out", str(out)])
+                 "--static-tf", IMU_MOUNT, "--out", str(out), "--rrd", str(tmp_path / "ekf.rrd")])
     captured = capsys.readouterr()
     assert code == 0, captured.err
+    # The .rrd places the IMU under the fused base: imu_link -> base_link (--static-tf) ->
+    # odom (the fused /tf; the bag has no TF of its own), one connected tree in the viewer.
+    from tests.replay.rrd_helpers import load_rrd, tf_parents
+
+    parents = tf_parents(load_rrd(tmp_path / "ekf.rrd"))
+    assert parents["imu_link"] == "base_link" and parents["base_link"] == "odom"
     assert "ignored node(s): test_ekf_localization_node_bag1_pose" in captured.err
     assert "use_sim_time" in captured.err and "debug_out_file" in captured.err
     summary = json.loads((out / "summary.json").read_text())
